@@ -1,0 +1,84 @@
+"""The `coldpick` command: one entry point, one subcommand per capability.
+
+Each subcommand lives in the package that owns it, as a module with
+`add_arguments(parser)` and `main(args) -> int`. Those modules must import
+without torch; a subcommand that needs torch calls `errors.require("torch", ...)`
+inside `main`, so `coldpick --help` and the runtime commands work on the edge box.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from edge_runtime import __version__
+from edge_runtime.errors import ColdpickError
+
+# (name, module, one-line help). Order is the order shown by --help.
+COMMANDS: list[tuple[str, str, str]] = [
+]
+
+EPILOG = """\
+start here:
+  coldpick run                 closed loop on the shipped model, the synthetic camera and the emulator
+  coldpick <command> --help    what a command does, with examples
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser, with every registered subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="coldpick",
+        description="Vision-guided carton picking for cold-storage gantry robots.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"coldpick {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="<command>")
+    for name, module_name, help_text in COMMANDS:
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(
+            name,
+            help=help_text,
+            description=(module.__doc__ or help_text).strip(),
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        module.add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def _protocol_error_types() -> tuple[type[BaseException], ...]:
+    try:
+        from firmware_protocol.errors import ProtocolError
+    except ModuleNotFoundError:
+        return ()
+    return (ProtocolError,)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse arguments, run one subcommand, and turn user errors into one-line messages."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    from edge_runtime.logsetup import setup_logging
+
+    setup_logging(args.verbose)
+    user_errors = (ColdpickError, *_protocol_error_types())
+    try:
+        return int(args._module.main(args) or 0)
+    except user_errors as exc:
+        print(f"coldpick {args.command}: error: {exc}", file=sys.stderr)
+        return getattr(exc, "exit_code", 2)
+    except KeyboardInterrupt:
+        logging.getLogger("coldpick").warning("interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

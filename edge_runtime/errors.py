@@ -1,0 +1,29 @@
+"""The user-facing exception base: the CLI prints these as one line and exits 2."""
+
+
+class ColdpickError(Exception):
+    """A problem with the user's input or environment, worded so that it names what is wrong."""
+
+    exit_code = 2
+
+
+class MissingExtraError(ColdpickError):
+    """A subcommand needs an optional dependency that is not installed."""
+
+    def __init__(self, command: str, module: str, extra: str = "export"):
+        super().__init__(
+            f"`coldpick {command}` needs {module}, which is not installed; "
+            f"install it with: pip install 'coldpick[{extra}]'"
+        )
+
+
+def require(module: str, command: str, extra: str = "export"):
+    """Import an optional dependency, or raise MissingExtraError naming the extra to install."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name != module.split(".")[0]:
+            raise
+        raise MissingExtraError(command, module, extra) from None
