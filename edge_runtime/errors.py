@@ -27,3 +27,14 @@ def require(module: str, command: str, extra: str = "export"):
         if exc.name != module.split(".")[0]:
             raise
         raise MissingExtraError(command, module, extra) from None
+
+
+# sysexits(3) EX_CONFIG. The systemd unit names it in RestartPreventExitStatus=, so a bad
+# config stops the service once instead of restart-looping; keep the two in step.
+EX_CONFIG = 78
+
+
+class ConfigError(ColdpickError):
+    """The config file (or a command-line override of it) is invalid: the message names the section and key."""
+
+    exit_code = EX_CONFIG
