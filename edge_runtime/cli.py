@@ -18,6 +18,7 @@ from edge_runtime.errors import ColdpickError
 
 # (name, module, one-line help). Order is the order shown by --help.
 COMMANDS: list[tuple[str, str, str]] = [
+    ("console", "console.cli", "operator console tools: hash an operator password for the users file"),
 ]
 
 EPILOG = """\

@@ -119,11 +119,22 @@ class LoggingConfig:
 
 @dataclass(frozen=True)
 class ConsoleConfig:
-    """The operator web console in this process (off by default)."""
+    """The operator web console in this process (off by default).
+
+    The console package owns the rest of this section (users_file, audit_log, rates...): keys other than
+    these three are kept in `extra`, readable as attributes, and checked by `console.config` at load.
+    """
 
     enabled: bool = _spec()
     host: str = _spec()
-    port: int = _spec(1, 65535)
+    port: int = _spec(0, 65535)
+    extra: dict[str, Any] = field(default_factory=dict, metadata={"passthrough": True})
+
+    def __getattr__(self, name: str) -> Any:
+        extra = self.__dict__.get("extra", {})
+        if name in extra:
+            return extra[name]
+        raise AttributeError(name)
 
 
 @dataclass(frozen=True)
@@ -198,7 +209,12 @@ def to_dict(config: Config) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for name in SECTIONS:
         section = getattr(config, name)
-        out[name] = {f.name: _plain(getattr(section, f.name)) for f in dataclasses.fields(section)}
+        out[name] = {}
+        for f in dataclasses.fields(section):
+            if f.metadata.get("passthrough"):
+                out[name].update({k: _plain(v) for k, v in getattr(section, f.name).items()})
+            else:
+                out[name][f.name] = _plain(getattr(section, f.name))
     return out
 
 
@@ -225,8 +241,12 @@ def _merge(raw: dict[str, Any], user: dict[str, Any], where: str, base_dir: Path
             raise ConfigError(f"config {where}: unknown section [{section}]; known: {', '.join(SECTIONS)}")
         if not isinstance(values, dict):
             raise ConfigError(f"config {where}: [{section}] must be a table, got {type(values).__name__}")
-        fields = {f.name: f for f in dataclasses.fields(SECTIONS[section])}
+        fields = {f.name: f for f in dataclasses.fields(SECTIONS[section]) if not f.metadata.get("passthrough")}
+        passthrough = [f.name for f in dataclasses.fields(SECTIONS[section]) if f.metadata.get("passthrough")]
         for key, value in values.items():
+            if key not in fields and passthrough:
+                raw[section].setdefault(passthrough[0], {})[key] = value
+                continue
             if key not in fields:
                 raise ConfigError(
                     f"config {where}: [{section}] {key}: unknown key; known: {', '.join(fields)}"
@@ -242,13 +262,33 @@ def _build(raw: dict[str, Any], where: str, origin: tuple[str, ...]) -> Config:
         hints = typing.get_type_hints(cls)
         values = {}
         for f in dataclasses.fields(cls):
+            if f.metadata.get("passthrough"):
+                values[f.name] = dict(raw.get(name, {}).get(f.name, {}))
+                continue
             if f.name not in raw.get(name, {}):
                 raise ConfigError(f"config {where}: [{name}] {f.name}: missing")
             values[f.name] = _check(raw[name][f.name], hints[f.name], f.metadata, f"[{name}] {f.name}", where)
         sections[name] = cls(**values)
     config = Config(**sections, sources=origin)
     _cross_check(config, where)
+    _check_console(config.console, where)
     return config
+
+
+def _check_console(console: ConsoleConfig, where: str) -> None:
+    """The console package checks its own keys; its error gains the file name here."""
+    try:
+        from console.config import ConsoleSettings
+    except ModuleNotFoundError:
+        if console.extra:
+            raise ConfigError(f"config {where}: [console] {', '.join(console.extra)}: unknown keys "
+                              f"(the console package is not installed)") from None
+        return
+    try:
+        ConsoleSettings.from_mapping({"enabled": console.enabled, "host": console.host, "port": console.port,
+                                      **console.extra})
+    except ConfigError as exc:
+        raise ConfigError(f"config {where}: {exc}") from None
 
 
 def _check(value: Any, hint: Any, meta: dict[str, Any], name: str, where: str) -> Any:
