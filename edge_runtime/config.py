@@ -61,9 +61,12 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class StereoConfig:
-    """Rectification and localization: which calibration file."""
+    """Rectification and localization: which calibration file, which matcher, which depth range."""
 
     calibration: str = _spec(path=True)
+    method: str = _spec(choices=("box", "sgbm"))
+    z_near_m: float = _spec(0.1, 20.0)
+    z_far_m: float = _spec(0.2, 50.0)
 
 
 @dataclass(frozen=True)
@@ -340,6 +343,9 @@ def _cross_check(config: Config, where: str) -> None:
             f"config {where}: [planner] place_world_m: {list(config.planner.place_world_m)} lies outside the "
             f"[workspace] envelope x {list(ws.x_m)} y {list(ws.y_m)} z {list(ws.z_m)}"
         )
+    if not config.stereo.z_near_m < config.stereo.z_far_m:
+        raise ConfigError(f"config {where}: [stereo] z_far_m: expected > z_near_m ({config.stereo.z_near_m}), "
+                          f"got {config.stereo.z_far_m}")
     src = config.source
     if src.reopen_backoff_max_s < src.reopen_backoff_s:
         raise ConfigError(
