@@ -83,6 +83,7 @@ class ConsoleServer:
         self.video = VideoEncoder(bridge, fps=settings.video_fps, width_px=settings.video_width_px,
                                   quality=settings.jpeg_quality)
         self.client_stats: dict[str, Any] = {}
+        self.disconnects = 0
         self._httpd = _Server((settings.host, settings.port), _Handler)
         self._httpd.console = self
         self._thread = threading.Thread(target=self._httpd.serve_forever, name="console-http", daemon=True)
@@ -136,6 +137,7 @@ class ConsoleServer:
                 "video_encoded": self.video.encoded,
                 "video_encode_ms_mean": round(self.video.encode_ms_total / max(1, self.video.encoded), 2),
                 "rate_limited": self.control_limit.refused,
+                "disconnects": self.disconnects,
                 "client": self.client_stats,
             },
         }
@@ -212,6 +214,13 @@ class _Handler(BaseHTTPRequestHandler):
     @property
     def console(self) -> ConsoleServer:
         return self.server.console
+
+    def handle(self) -> None:
+        try:
+            super().handle()
+        except (BrokenPipeError, ConnectionResetError):
+            self.console.disconnects += 1  # the browser went away mid-reply (tab closed, reload): counted
+            log.debug("%s disconnected mid-reply (%d so far)", self.client_address[0], self.console.disconnects)
 
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - the base class's name
         log.debug("%s %s", self.client(), format % args)
@@ -290,6 +299,8 @@ class _Handler(BaseHTTPRequestHandler):
         query = urllib.parse.parse_qs(url.query)
         if url.path in ("/", "/index.html"):
             return self.send(HTTPStatus.OK, self.console._page, "text/html; charset=utf-8")
+        if url.path == "/favicon.ico":
+            return self.send(HTTPStatus.NO_CONTENT, b"", "image/x-icon")
         if url.path.startswith("/static/"):
             name = url.path[len("/static/"):]
             if name in STATIC_FILES:

@@ -19,6 +19,7 @@ from console.bridge import ConsoleBridge, Snapshot
 log = logging.getLogger("coldpick.console.video")
 
 VIEWER_IDLE_S = 2.0  # stop encoding this long after the last video request
+RATE_SLACK = 0.9  # a loop running at exactly the cap must not lose every other frame to jitter
 
 # BGR colours: located, locate failed, the pick target.
 COLOUR_OK = (80, 220, 80)
@@ -116,14 +117,15 @@ class VideoEncoder:
                 with self._cond:
                     self._cond.wait(0.5)
                 continue
-            pause = t_next - time.monotonic()
-            if pause > 0:
-                self._stop.wait(pause)
             snap = self.bridge.wait_newer(last_seq, 0.5)
             if snap is None:
                 continue
             last_seq = snap.seq
-            t_next = time.monotonic() + self.period_s
+            # The cap skips frames published too soon, and encodes the first one after its slot at once:
+            # sleeping out the slot instead would send frames up to one period stale.
+            if snap.t_published < t_next:
+                continue
+            t_next = time.monotonic() + RATE_SLACK * self.period_s
             frame = self._encode(snap)
             if frame is not None:
                 with self._cond:

@@ -9,7 +9,10 @@ const state = {
   csrf: null, user: null, seq: -1, shownSeq: null, frameSize: null, mode: null,
   eventsAfter: 0, clockOffsetMs: null, clockRttMs: null, running: false,
 };
-const stats = { frames: 0, delays: [], drawTimes: [], delayP50: null, delayP95: null, fps: 0, errors: 0 };
+const stats = {
+  frames: 0, delays: [], serverAges: [], drawTimes: [], delayP50: null, delayP95: null, serverAgeP50: null,
+  fps: 0, errors: 0,
+};
 window.coldpickStats = stats;
 
 // ---- HTTP ---------------------------------------------------------------------------------
@@ -102,6 +105,7 @@ async function frameLoop() {
     if (!res.ok) { stats.errors++; await new Promise((r) => setTimeout(r, 1000)); continue; }
     const seq = Number(res.headers.get("X-Frame-Seq"));
     const tCaptureMs = Number(res.headers.get("X-Capture-T")) * 1000;
+    const serverAgeMs = (Number(res.headers.get("X-Server-T")) * 1000) - tCaptureMs;
     const [w, h] = (res.headers.get("X-Frame-Size") || "0x0").split("x").map(Number);
     const bitmap = await createImageBitmap(await res.blob());
     if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
@@ -120,6 +124,9 @@ async function frameLoop() {
       stats.delayP50 = percentile(stats.delays, 50);
       stats.delayP95 = percentile(stats.delays, 95);
     }
+    stats.serverAges.push(serverAgeMs);
+    if (stats.serverAges.length > 200) stats.serverAges.shift();
+    stats.serverAgeP50 = percentile(stats.serverAges, 50);
     stats.drawTimes.push(now);
     if (stats.drawTimes.length > 30) stats.drawTimes.shift();
     if (stats.drawTimes.length > 1) {
@@ -136,6 +143,7 @@ async function reportStats() {
   if (!state.running) return;
   await api("/api/client-stats", {
     frames: stats.frames, video_delay_ms_p50: stats.delayP50, video_delay_ms_p95: stats.delayP95,
+    server_age_ms_p50: stats.serverAgeP50,
     fps_shown: stats.fps, clock_rtt_ms: state.clockRttMs, errors: stats.errors,
   });
 }
@@ -246,6 +254,7 @@ function render(s) {
     ["end to end ms", fmt(s.e2e_ms, 1), false],
     ["video delay p50 ms", fmt(stats.delayP50, 0), false],
     ["video delay p95 ms", fmt(stats.delayP95, 0), false],
+    ["  of which in server p50", fmt(stats.serverAgeP50, 0), false],
     ["frames shown", String(stats.frames), false],
     ...Object.entries(s.counters || {}).map(([k, v]) => [k, scalar(v), v > 0 && k !== "frames"]),
   ]);

@@ -1,0 +1,151 @@
+"""The operator's commands on the loop's side: mode, system switch, and manual motion through the loop's checks.
+
+The console never touches the link. The loop builds one `OperatorControl` from its link and from its own
+checked move (the planner's envelope check, then the link, exactly the path automatic picks take) and
+gives the bridge its two entry points:
+
+    control = OperatorControl(link, move=picker.move, standoff_m=cfg.planner.standoff_m)
+    bridge = ConsoleBridge(urgent=control.urgent)       # stop / e-stop, from the HTTP thread, at once
+    ...
+    bridge.dispatch(control.handle)                     # every frame, on the loop thread
+    if control.auto_enabled: ...pick as usual...
+
+The MCU's own e-stop latch and envelope check stay in force underneath (it NACKs), so a refused check
+here is a clearer message, never the only guard.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any, Callable
+
+import numpy as np
+
+from console.bridge import MANUAL_ACTIONS, Command
+from console.errors import CommandRefused
+
+log = logging.getLogger("coldpick.console.operator")
+
+AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+# move(xyz_world_m (3,), speed_m_s) -> None: the loop's checked move; raises when it refuses or fails.
+Move = Callable[[np.ndarray, float], Any]
+
+
+class OperatorControl:
+    """Mode (auto/manual) and the system switch, plus each operator command run through the loop's checks."""
+
+    def __init__(self, link: Any, move: Move, *, standoff_m: float = 0.15, jog_speed_m_s: float = 0.05,
+                 travel_speed_m_s: float = 0.3, tool_world_m: Callable[[], np.ndarray] | None = None,
+                 estop_latched: Callable[[], bool] | None = None):
+        self.link = link
+        self.move = move
+        self.standoff_m = standoff_m
+        self.jog_speed_m_s = jog_speed_m_s
+        self.travel_speed_m_s = travel_speed_m_s
+        self._tool_world_m = tool_world_m or self._tool_from_status
+        self._estop_latched = estop_latched or self._estop_from_status
+        self._lock = threading.Lock()
+        self.mode = "auto"
+        self.system_on = True
+        self.stop_requested = threading.Event()  # set by stop/e-stop/system off; the loop aborts its pick and clears it
+
+    @property
+    def auto_enabled(self) -> bool:
+        """True when the loop may pick on its own: system on and auto mode."""
+        with self._lock:
+            return self.system_on and self.mode == "auto"
+
+    # ---- entry points ------------------------------------------------------------------------
+
+    def urgent(self, cmd: Command) -> str:
+        """Stop or e-stop now, from any thread (the link serialises its commands)."""
+        self.stop_requested.set()
+        if cmd.action == "estop":
+            self.link.estop()
+            return "e-stop latched on the controller; Reset clears it"
+        self.link.stop()
+        return "motion stopped"
+
+    def handle(self, cmd: Command) -> str:
+        """Run one operator command on the loop thread; raises CommandRefused (or the link's error) to refuse."""
+        action, args = cmd.action, cmd.args
+        if action in ("stop", "estop"):
+            return self.urgent(cmd)
+        if action == "reset":
+            self.link.reset()
+            return "controller reset; home before moving"
+        if action == "system":
+            return self._system(args["on"])
+        if action == "mode":
+            with self._lock:
+                self.mode = args["mode"]
+            if args["mode"] == "manual":
+                self.stop_requested.set()  # abandon an automatic pick in progress
+            return f"mode {args['mode']}"
+        if action in MANUAL_ACTIONS:
+            self._require_manual(action)
+            if action == "suction":
+                self.link.suction(args["on"])
+                return "suction on" if args["on"] else "suction off"
+            self._require_no_estop(action)
+            if action == "home":
+                self.link.home()
+                return "homing"
+            if action == "jog":
+                return self._jog(args["axis"], args["step_m"])
+            if action == "goto":
+                return self._goto(args)
+        raise CommandRefused(f"unknown action {action!r}")
+
+    # ---- commands ----------------------------------------------------------------------------
+
+    def _system(self, on: bool) -> str:
+        with self._lock:
+            self.system_on = on
+        if on:
+            return "system on"
+        self.stop_requested.set()
+        self.link.stop()
+        return "system off: motion stopped, suction kept as it was"
+
+    def _jog(self, axis: str, step_m: float) -> str:
+        target_world_m = np.array(self._tool_world_m(), dtype=np.float64)
+        target_world_m[AXIS_INDEX[axis]] += step_m
+        self.move(target_world_m, self.jog_speed_m_s)
+        return f"jog {axis} {step_m * 1e3:+.0f} mm to {_fmt(target_world_m)}"
+
+    def _goto(self, args: dict[str, Any]) -> str:
+        face_world_m = np.asarray(args["xyz_world_m"], dtype=np.float64)
+        standoff_world_m = face_world_m - np.array([0.0, self.standoff_m, 0.0])
+        self.move(standoff_world_m, self.travel_speed_m_s)
+        return f"to carton #{args['det']} stand-off {_fmt(standoff_world_m)}"
+
+    # ---- checks --------------------------------------------------------------------------------
+
+    def _require_manual(self, action: str) -> None:
+        with self._lock:
+            mode, on = self.mode, self.system_on
+        if not on:
+            raise CommandRefused(f"{action}: the system is off; switch it on first")
+        if mode != "manual":
+            raise CommandRefused(f"{action}: only in manual mode (the loop is in {mode})")
+
+    def _require_no_estop(self, action: str) -> None:
+        if self._estop_latched():
+            raise CommandRefused(f"{action}: the e-stop is latched; press Reset first")
+
+    def _status(self) -> Any:
+        return self.link.get_status()
+
+    def _tool_from_status(self) -> np.ndarray:
+        st = self._status()
+        return np.array([st.x_um, st.y_um, st.z_um], dtype=np.float64) * 1e-6
+
+    def _estop_from_status(self) -> bool:
+        return bool(getattr(self._status(), "estop", False))
+
+
+def _fmt(xyz_world_m: np.ndarray) -> str:
+    return "(" + ", ".join(f"{c:.3f}" for c in xyz_world_m) + ") m"
