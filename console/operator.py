@@ -4,7 +4,7 @@ The console never touches the link. The loop builds one `OperatorControl` from i
 checked move (the planner's envelope check, then the link, exactly the path automatic picks take) and
 gives the bridge its two entry points:
 
-    control = OperatorControl(link, move=picker.move, standoff_m=cfg.planner.standoff_m)
+    control = OperatorControl(link, move=picker.move, standoff_m=cfg.planner.standoff_m)   # plan.Picker.move
     bridge = ConsoleBridge(urgent=control.urgent)       # stop / e-stop, from the HTTP thread, at once
     ...
     bridge.dispatch(control.handle)                     # every frame, on the loop thread
@@ -29,8 +29,9 @@ log = logging.getLogger("coldpick.console.operator")
 
 AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
 
-# move(xyz_world_m (3,), speed_m_s) -> None: the loop's checked move; raises when it refuses or fails.
-Move = Callable[[np.ndarray, float], Any]
+# move(xyz_world_m (3,), speed_m_s, what) -> None: the loop's checked move (edge_runtime.plan.Picker.move:
+# envelope check, MOVE_TO, wait for MOTION_DONE); raises when it refuses or the motion fails.
+Move = Callable[[np.ndarray, float, str], Any]
 
 
 class OperatorControl:
@@ -49,7 +50,6 @@ class OperatorControl:
         self._lock = threading.Lock()
         self.mode = "auto"
         self.system_on = True
-        self.stop_requested = threading.Event()  # set by stop/e-stop/system off; the loop aborts its pick and clears it
 
     @property
     def auto_enabled(self) -> bool:
@@ -60,8 +60,10 @@ class OperatorControl:
     # ---- entry points ------------------------------------------------------------------------
 
     def urgent(self, cmd: Command) -> str:
-        """Stop or e-stop now, from any thread (the link serialises its commands)."""
-        self.stop_requested.set()
+        """Stop or e-stop now, from any thread (the link serialises its commands).
+
+        A pick in progress then sees its motion end short and fails the usual way (MotionFailed).
+        """
         if cmd.action == "estop":
             self.link.estop()
             return "e-stop latched on the controller; Reset clears it"
@@ -81,8 +83,6 @@ class OperatorControl:
         if action == "mode":
             with self._lock:
                 self.mode = args["mode"]
-            if args["mode"] == "manual":
-                self.stop_requested.set()  # abandon an automatic pick in progress
             return f"mode {args['mode']}"
         if action in MANUAL_ACTIONS:
             self._require_manual(action)
@@ -106,20 +106,19 @@ class OperatorControl:
             self.system_on = on
         if on:
             return "system on"
-        self.stop_requested.set()
         self.link.stop()
         return "system off: motion stopped, suction kept as it was"
 
     def _jog(self, axis: str, step_m: float) -> str:
         target_world_m = np.array(self._tool_world_m(), dtype=np.float64)
         target_world_m[AXIS_INDEX[axis]] += step_m
-        self.move(target_world_m, self.jog_speed_m_s)
+        self.move(target_world_m, self.jog_speed_m_s, f"operator jog {axis}")
         return f"jog {axis} {step_m * 1e3:+.0f} mm to {_fmt(target_world_m)}"
 
     def _goto(self, args: dict[str, Any]) -> str:
         face_world_m = np.asarray(args["xyz_world_m"], dtype=np.float64)
         standoff_world_m = face_world_m - np.array([0.0, self.standoff_m, 0.0])
-        self.move(standoff_world_m, self.travel_speed_m_s)
+        self.move(standoff_world_m, self.travel_speed_m_s, f"operator: to carton #{args['det']}")
         return f"to carton #{args['det']} stand-off {_fmt(standoff_world_m)}"
 
     # ---- checks --------------------------------------------------------------------------------
