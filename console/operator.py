@@ -139,11 +139,11 @@ class OperatorControl:
         return self.link.get_status()
 
     def _tool_from_status(self) -> np.ndarray:
-        st = self._status()
-        return np.array([st.x_um, st.y_um, st.z_um], dtype=np.float64) * 1e-6
+        return np.asarray(self._status().position_world_m, dtype=np.float64)
 
     def _estop_from_status(self) -> bool:
-        return bool(getattr(self._status(), "estop", False))
+        st = self._status()
+        return st.state == "ESTOP" or "ESTOP" in st.faults
 
 
 def _fmt(xyz_world_m: np.ndarray) -> str:

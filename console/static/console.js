@@ -194,12 +194,36 @@ function scalar(v) {
   return String(v);
 }
 
+// The controller's status: the fields an operator looks for first, then whatever else the MCU reports.
+const MCU_FIRST = ["state", "position_um", "moving", "homed", "suction_on", "vacuum_kpa", "vacuum_ok", "faults",
+  "temperature_c"];
+function mcuRows(mcu) {
+  const rows = [];
+  for (const k of MCU_FIRST.concat(Object.keys(mcu).filter((k) => !MCU_FIRST.includes(k)))) {
+    if (!(k in mcu)) continue;
+    const v = mcu[k];
+    if (k === "position_um" && Array.isArray(v)) {
+      rows.push(["position m (x, y, z)", v.map((c) => (c / 1e6).toFixed(3)).join(", "), false]);
+    } else if (k === "vacuum_kpa") {
+      rows.push(["vacuum kPa", fmt(v, 1), false]);
+    } else if (k === "temperature_c") {
+      rows.push(["temperature °C", fmt(v, 1), false]);
+    } else {
+      const bad = (k === "faults" && Array.isArray(v) && v.length > 0) || (k === "state" && /ESTOP|FAULT/.test(v))
+        || (k === "host_lost" && v === true);
+      rows.push([k.replace(/_/g, " "), scalar(v), bad]);
+    }
+  }
+  return rows;
+}
+
 function estopOf(mcu) {
   if (!mcu) return null;
   if ("estop" in mcu) return Boolean(mcu.estop);
   if ("estop_latched" in mcu) return Boolean(mcu.estop_latched);
-  const faults = mcu.faults || [];
-  return Array.isArray(faults) ? faults.some((f) => String(f).toLowerCase().includes("estop")) : null;
+  if (!("faults" in mcu) && !("state" in mcu)) return null;
+  const faults = Array.isArray(mcu.faults) ? mcu.faults : [];
+  return mcu.state === "ESTOP" || faults.some((f) => String(f).toUpperCase() === "ESTOP");
 }
 
 function render(s) {
@@ -233,9 +257,7 @@ function render(s) {
   $("detections").tBodies[0].replaceChildren(...rows);
   $("det-count").textContent = `${rows.length} in frame ${s.seq}`;
 
-  const mcu = s.mcu || {};
-  kv($("mcu"), Object.entries(mcu).map(([k, v]) =>
-    [k, scalar(v), (k === "faults" && Array.isArray(v) && v.length > 0) || (k.includes("estop") && v === true)]));
+  kv($("mcu"), mcuRows(s.mcu || {}));
   kv($("link"), Object.entries(s.link || {}).map(([k, v]) => [k, scalar(v), false]));
 
   const timing = [];
