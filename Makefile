@@ -18,7 +18,7 @@ $(VENV)/.dev: pyproject.toml | $(BIN)/python
 	touch $@ $(VENV)/.runtime
 
 run: $(VENV)/.runtime
-	$(BIN)/coldpick run
+	$(BIN)/coldpick run --picks 10
 
 test: $(VENV)/.dev
 	$(BIN)/python -m pytest

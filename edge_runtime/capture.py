@@ -290,9 +290,9 @@ class SimBackend(Backend):
         if self.dropout_after and self._reads == self.dropout_after + 1:
             self._unplugged_until = time.monotonic() + self.dropout_s
         self._check_plugged()
-        t = time.monotonic()
         left, right, truth = self.stack.frame()
-        return left, right, t, truth
+        # Stamped on delivery, as a camera driver stamps a frame; the render counts as the capture stage.
+        return left, right, time.monotonic(), truth
 
 
 def _sim_options(params: dict[str, str]) -> dict[str, Any]:

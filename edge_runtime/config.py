@@ -93,7 +93,8 @@ class LinkConfig:
     """The serial link to the motion controller."""
 
     url: str = _spec()
-    command_timeout_s: float = _spec(0.01, 10.0)
+    ack_timeout_s: float = _spec(0.005, 10.0)
+    max_tries: int = _spec(1, 20)
     emulator_time_scale: float = _spec(0.1, 1000.0)
 
 

@@ -99,3 +99,14 @@ def test_workspace_contains_bounds_inclusive():
     ws = load_config().workspace
     assert ws.contains((0.0, 0.0, 0.0)) and ws.contains((2.4, 3.2, 2.2))
     assert not ws.contains((2.41, 1.0, 1.0)) and not ws.contains((1.0, -0.01, 1.0))
+
+
+def test_console_keys_beyond_the_loops_own_reach_the_console_and_are_checked_there(tmp_path):
+    config = load_config(write(tmp_path, '[console]\nvideo_fps = 5.0\naudit_log = "audit.jsonl"\n'))
+    assert config.console.video_fps == 5.0 and config.console.extra["audit_log"] == "audit.jsonl"
+    again = load_config(write(tmp_path, to_toml(config)))
+    assert again.console == config.console
+    with pytest.raises(ConfigError, match=r"coldpick.toml: \[console\] video_fps"):
+        load_config(write(tmp_path, "[console]\nvideo_fps = 500.0\n"))
+    with pytest.raises(ConfigError, match=r"\[console\] unknown key"):
+        load_config(write(tmp_path, "[console]\nvideo_fsp = 5.0\n"))
