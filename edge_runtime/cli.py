@@ -19,6 +19,7 @@ from edge_runtime.errors import ColdpickError
 # (name, module, one-line help). Order is the order shown by --help.
 COMMANDS: list[tuple[str, str, str]] = [
     ("console", "console.cli", "operator console tools: hash an operator password for the users file"),
+    ("deploy", "deploy.cli", "install the edge box's service, venv, config and udev rule under a root (or remove them)"),
 ]
 
 EPILOG = """\

@@ -1,0 +1,1 @@
+"""The edge-box deployment: the systemd unit, udev rule, sysusers/tmpfiles entries and their installer."""

@@ -1,0 +1,485 @@
+"""Lay the edge box out under a root: the runtime venv, the config, the unit, udev, sysusers and tmpfiles.
+
+Everything it installs, relative to the root (`/` on a live box, an image's mount point when flashing):
+
+    opt/coldpick/venv/                         python -m venv + the coldpick wheel + runtime deps (never torch)
+    opt/coldpick/install-manifest.json         what was installed, with sha256s, and which folders were made
+    etc/coldpick/coldpick.toml                 edge_runtime/default.toml with the box's devices filled in
+    etc/systemd/system/coldpick.service        the hardened Type=notify unit
+    etc/systemd/system/multi-user.target.wants/coldpick.service -> ../coldpick.service (enabled at boot)
+    etc/udev/rules.d/70-coldpick.rules         /dev/coldpick-mcu and /dev/coldpick-cam
+    etc/sysusers.d/coldpick.conf               the `coldpick` system user
+    etc/tmpfiles.d/coldpick.conf               state and logs folders, 30-day cleanup of fault dumps
+
+Installing computes a plan of actions against what is already there and applies only those, so a second
+run with the same inputs is an empty plan. A config file with local edits is never overwritten: the new
+template goes beside it as `coldpick.toml.new`. Uninstall removes all of it, plus the state and logs folders
+that systemd made for the unit, and the folders the first install had to create.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import tomllib
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from deploy.errors import DeployError
+
+PREFIX = "opt/coldpick"
+VENV = f"{PREFIX}/venv"
+VENV_STAMP = f"{VENV}/.coldpick-install.json"
+MANIFEST = f"{PREFIX}/install-manifest.json"
+CONFIG = "etc/coldpick/coldpick.toml"
+UNIT = "etc/systemd/system/coldpick.service"
+ENABLE_LINK = "etc/systemd/system/multi-user.target.wants/coldpick.service"
+UDEV_RULE = "etc/udev/rules.d/70-coldpick.rules"
+SYSUSERS = "etc/sysusers.d/coldpick.conf"
+TMPFILES = "etc/tmpfiles.d/coldpick.conf"
+# Folders that are coldpick's alone: uninstall removes them whole (state and logs are made by systemd).
+DATA_TREES = ["etc/coldpick", "var/lib/coldpick"]
+OWNED_TREES = [PREFIX, "var/log/coldpick", *DATA_TREES]
+
+# deploy/ file -> installed path. The config is generated (see config_template), not copied.
+SHIPPED = {
+    "coldpick.service": UNIT,
+    "70-coldpick.rules": UDEV_RULE,
+    "sysusers.conf": SYSUSERS,
+    "tmpfiles.conf": TMPFILES,
+}
+
+# What the box's config changes from edge_runtime/default.toml: the real devices, and the site calibration.
+BOX_CONFIG = {
+    ("source", "url"): "zed:/dev/coldpick-cam",
+    ("link", "url"): "serial:///dev/coldpick-mcu?baud=921600",
+    ("stereo", "calibration"): "/etc/coldpick/calibration.json",
+}
+CONFIG_HEADER = """\
+# /etc/coldpick/coldpick.toml: the edge box's coldpick config, read by coldpick.service.
+#
+# Written by `coldpick deploy install` from the runtime's embedded defaults (edge_runtime/default.toml),
+# with the box's devices (the udev symlinks) and the site calibration filled in. Edit it in place: an
+# upgrade never overwrites a locally edited file, it writes the new template beside it as coldpick.toml.new.
+# Check it with `coldpick run --config /etc/coldpick/coldpick.toml --print-config`; a bad value stops the
+# service with exit code 78 (EX_CONFIG), and systemd then does not restart it until you fix the file.
+"""
+
+
+@dataclass(frozen=True)
+class Options:
+    """What to install where; the CLI fills it from its flags."""
+
+    root: Path
+    dry_run: bool = False
+    venv: bool = True  # False: lay out everything but the venv (config, unit and rules only)
+    python: str | None = None  # base interpreter of the venv; default /usr/bin/python3 (the box's own)
+    wheel: Path | None = None  # a prebuilt coldpick wheel; default: build one from this source checkout
+    find_links: Path | None = None  # an offline wheelhouse for the runtime deps (implies --no-index)
+    no_deps: bool = False  # tests only: the venv gets coldpick alone and cannot run the loop
+    enable: bool = True  # start at boot (multi-user.target.wants symlink)
+    hooks: bool = True  # on a live root: sysusers, tmpfiles, udev reload, daemon-reload, try-restart
+    keep_data: bool = False  # uninstall: keep etc/coldpick and var/lib/coldpick
+
+
+@dataclass
+class Action:
+    """One step of a plan: what it does, in words, and the function that does it."""
+
+    verb: str
+    path: str
+    note: str = ""
+    apply: Callable[[], None] = field(default=lambda: None, repr=False)
+
+    def __str__(self) -> str:
+        return f"{self.verb:<9} /{self.path}" + (f"  ({self.note})" if self.note else "")
+
+
+def sha256(data: bytes) -> str:
+    """Hex sha256 of `data`."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def shipped_file(name: str) -> bytes:
+    """A file shipped in the deploy package."""
+    return resources.files("deploy").joinpath(name).read_bytes()
+
+
+def runtime_default_toml(wheel: Path | None = None) -> str:
+    """edge_runtime/default.toml of the wheel being installed (so the config matches it), else of this package."""
+    if wheel is None:
+        return resources.files("edge_runtime").joinpath("default.toml").read_text()
+    try:
+        with zipfile.ZipFile(wheel) as zf:
+            return zf.read("edge_runtime/default.toml").decode()
+    except (OSError, KeyError, zipfile.BadZipFile) as exc:
+        raise DeployError(f"{wheel}: no readable edge_runtime/default.toml ({exc})") from None
+
+
+def config_template(default_text: str | None = None) -> str:
+    """edge_runtime/default.toml with the box's devices filled in (BOX_CONFIG), checked by re-parsing."""
+    if default_text is None:
+        default_text = runtime_default_toml()
+    default = tomllib.loads(default_text)
+    lines = default_text.splitlines()
+    # default.toml's own leading comment describes the demo defaults; the box's file gets its own.
+    body_start = next((i for i, line in enumerate(lines) if line.strip() and not line.startswith("#")), len(lines))
+    out = [*CONFIG_HEADER.splitlines(), "", *lines[body_start:]]
+    section = None
+    done = set()
+    for i, line in enumerate(out):
+        header = re.match(r"\s*\[([A-Za-z0-9_.-]+)\]\s*(#.*)?$", line)
+        if header:
+            section = header.group(1)
+            continue
+        assign = re.match(r"(\s*)([A-Za-z0-9_-]+)(\s*=\s*)", line)
+        if assign and (section, assign.group(2)) in BOX_CONFIG:
+            value = BOX_CONFIG[(section, assign.group(2))]
+            out[i] = f"{assign.group(1)}{assign.group(2)}{assign.group(3)}{json.dumps(value)}"
+            done.add((section, assign.group(2)))
+    missing = set(BOX_CONFIG) - done
+    if missing:
+        keys = ", ".join(f"[{s}] {k}" for s, k in sorted(missing))
+        raise DeployError(f"edge_runtime/default.toml has no {keys}: the box's config template cannot be made")
+    text = "\n".join(out) + "\n"
+    expected = json.loads(json.dumps(default))
+    for (s, k), value in BOX_CONFIG.items():
+        expected[s][k] = value
+    if tomllib.loads(text) != expected:
+        raise DeployError("the box's config template does not parse back to the defaults plus the box's devices")
+    return text
+
+
+# ---- the venv -------------------------------------------------------------------------------------------
+
+
+def source_checkout() -> Path:
+    """The source tree this installer runs from, for building the coldpick wheel."""
+    src = Path(__file__).resolve().parents[1]
+    if not (src / "pyproject.toml").is_file() or not (src / "edge_runtime").is_dir():
+        raise DeployError(f"{src} is not a coldpick source checkout; pass --wheel coldpick-*.whl")
+    return src
+
+
+def build_wheel(src: Path, out_dir: Path) -> Path:
+    """Build the coldpick wheel from a clean copy of the packaged files of `src` (the checkout stays untouched)."""
+    project = tomllib.loads((src / "pyproject.toml").read_text())
+    includes = project["tool"]["setuptools"]["packages"]["find"]["include"]
+    stage = out_dir / "src"
+    stage.mkdir()
+    for name in ["pyproject.toml", "README.md", "LICENSE"]:
+        if (src / name).is_file():
+            shutil.copy2(src / name, stage / name)
+    skip = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
+    for pattern in includes:
+        top = pattern.rstrip("*").rstrip(".")
+        if (src / top / "__init__.py").is_file():
+            shutil.copytree(src / top, stage / top, ignore=skip)
+    _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--disable-pip-version-check", "--no-deps",
+          "--no-build-isolation", "--wheel-dir", str(out_dir), str(stage)], "build the coldpick wheel")
+    wheels = sorted(out_dir.glob("coldpick-*.whl"))
+    if len(wheels) != 1:
+        raise DeployError(f"building the coldpick wheel in {out_dir} gave {len(wheels)} wheels, expected 1")
+    return wheels[0]
+
+
+def wheel_digest(wheel: Path) -> str:
+    """sha256 over the wheel's member names and contents (zip timestamps left out, so rebuilds compare equal)."""
+    h = hashlib.sha256()
+    try:
+        with zipfile.ZipFile(wheel) as zf:
+            for name in sorted(zf.namelist()):
+                h.update(name.encode() + b"\0" + hashlib.sha256(zf.read(name)).digest())
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise DeployError(f"{wheel}: not a readable wheel: {exc}") from None
+    return h.hexdigest()
+
+
+def default_python() -> str:
+    """The venv's base interpreter: the box's system Python, else the one running this."""
+    if Path("/usr/bin/python3").exists():
+        return "/usr/bin/python3"
+    return getattr(sys, "_base_executable", sys.executable)
+
+
+def _run(argv: list[str], what: str) -> str:
+    try:
+        proc = subprocess.run(argv, capture_output=True, text=True)
+    except OSError as exc:
+        raise DeployError(f"cannot {what}: {argv[0]}: {exc.strerror or exc}") from None
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
+        raise DeployError(f"cannot {what}: `{' '.join(argv)}` exited {proc.returncode}: " + " | ".join(tail))
+    return proc.stdout
+
+
+def make_venv(root: Path, opts: Options, wheel: Path, stamp: dict) -> None:
+    """Create the venv afresh, install the wheel, fix its paths for the box, prove torch is absent."""
+    venv = root / VENV
+    if venv.exists():
+        shutil.rmtree(venv)
+    python = stamp["python"]
+    _run([python, "-m", "venv", str(venv)], f"create the venv with {python}")
+    venv_py = str(venv / "bin" / "python")
+    pip = [venv_py, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-input", "--no-compile"]
+    if opts.find_links:
+        pip += ["--no-index", "--find-links", str(opts.find_links)]
+    if opts.no_deps:
+        pip += ["--no-deps"]
+    _run([*pip, str(wheel)], f"install {wheel.name} into the venv")
+    final = "/" + VENV
+    if root != Path("/"):
+        relocate(venv, final)
+    compile_cmd = [venv_py, "-m", "compileall", "-q", "-j", "0"]
+    if root != Path("/"):
+        # Tracebacks on the box must name /opt/coldpick/..., not the image's mount point.
+        compile_cmd += ["-s", str(root), "-p", "/"]
+    _run([*compile_cmd, str(venv / "lib")], "byte-compile the venv (the unit's /opt is read-only)")
+    # -I: the venv's own packages only, never the current folder (which may be a checkout).
+    found = _run([venv_py, "-I", "-c", "import importlib.util as u; print(u.find_spec('torch') is not None)"],
+                 "check for torch")
+    if found.strip() != "False":
+        raise DeployError(f"/{VENV} can import torch; the edge box venv must hold the runtime only")
+    smoke = ["-c", "import edge_runtime.errors, deploy.installer"] if opts.no_deps else ["-m", "edge_runtime.cli", "--help"]
+    _run([venv_py, "-I", *smoke], "run coldpick from the new venv")
+    (venv / ".coldpick-install.json").write_text(json.dumps(stamp, indent=1, sort_keys=True) + "\n")
+
+
+def relocate(venv: Path, final: str) -> None:
+    """Rewrite the venv's own absolute paths (script shebangs, activate, pyvenv.cfg) to where it will live."""
+    old, new = str(venv).encode(), final.encode()
+    for path in [*sorted((venv / "bin").iterdir()), venv / "pyvenv.cfg"]:
+        if path.is_symlink() or not path.is_file():
+            continue
+        data = path.read_bytes()
+        if old in data:
+            mode = path.stat().st_mode
+            path.write_bytes(data.replace(old, new))
+            path.chmod(mode)
+
+
+# ---- planning -------------------------------------------------------------------------------------------
+
+
+def _write_action(root: Path, rel: str, data: bytes, mode: int, note: str) -> Action:
+    def apply():
+        target = root / rel
+        tmp = target.with_name(f".{target.name}.tmp")
+        tmp.write_bytes(data)
+        tmp.chmod(mode)
+        os.replace(tmp, target)
+
+    return Action("write", rel, note, apply)
+
+
+def _file_state(root: Path, rel: str) -> tuple[bytes, int] | None:
+    path = root / rel
+    if path.is_symlink() or not path.is_file():
+        return None
+    return path.read_bytes(), path.stat().st_mode & 0o7777
+
+
+def _read_manifest(root: Path) -> dict:
+    path = root / MANIFEST
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise DeployError(f"/{MANIFEST}: unreadable install manifest ({exc}); remove it and install again") from None
+
+
+def plan_install(opts: Options, workdir: Path) -> list[Action]:
+    """The actions that bring `opts.root` to the installed state (empty when it is there already)."""
+    root = opts.root
+    if opts.wheel is not None and not opts.wheel.is_file():
+        raise DeployError(f"--wheel {opts.wheel}: no such file")
+    manifest = _read_manifest(root)
+    actions: list[Action] = []
+    files: dict[str, tuple[bytes, int]] = {dst: (shipped_file(src), 0o644) for src, dst in SHIPPED.items()}
+    wheel = (opts.wheel or build_wheel(source_checkout(), workdir)) if opts.venv else opts.wheel
+    template = config_template(runtime_default_toml(wheel)).encode()
+
+    wanted_dirs = sorted({str(Path(rel).parent) for rel in [*files, CONFIG, MANIFEST]} | {PREFIX}
+                         | ({str(Path(ENABLE_LINK).parent)} if opts.enable else set()))
+    created = set(manifest.get("created_dirs", []))
+    planned: set[str] = set()
+    for rel in wanted_dirs:
+        for part in map(str, [*reversed(Path(rel).parents[:-1]), Path(rel)]):
+            if not (root / part).is_dir() and part not in planned:
+                planned.add(part)
+                created.add(part)
+                actions.append(Action("mkdir", part, "", lambda p=root / part: p.mkdir(mode=0o755, exist_ok=True)))
+
+    for rel, (data, mode) in files.items():
+        state = _file_state(root, rel)
+        if state != (data, mode):
+            actions.append(_write_action(root, rel, data, mode, "new" if state is None else "changed"))
+
+    # The config: installed when absent, upgraded when untouched since, never overwritten when edited.
+    # The manifest keeps the sha256 of the template as last installed, which tells edits from upgrades.
+    current = _file_state(root, CONFIG)
+    installed_sha = manifest.get("files", {}).get(CONFIG)
+    config_sha = sha256(template)
+    if current is None:
+        actions.append(_write_action(root, CONFIG, template, 0o644, "new"))
+    elif current[0] != template:
+        if installed_sha == sha256(current[0]):
+            actions.append(_write_action(root, CONFIG, template, 0o644, "new template; the file had no local edits"))
+        else:
+            # Locally edited (or found without a manifest): keep it; offer a changed template beside it.
+            config_sha = installed_sha or config_sha
+            new = _file_state(root, CONFIG + ".new")
+            if config_sha != sha256(template) and (new is None or new[0] != template):
+                actions.append(_write_action(root, CONFIG + ".new", template, 0o644,
+                                             f"/{CONFIG} has local edits and is kept; merge this by hand"))
+
+    if opts.enable:
+        link = root / ENABLE_LINK
+        target = "/" + UNIT
+        if not link.is_symlink() or os.readlink(link) != target:
+            def make_link(link=link, target=target):
+                if link.is_symlink() or link.exists():
+                    link.unlink()
+                link.symlink_to(target)
+            actions.append(Action("symlink", ENABLE_LINK, f"-> {target}, starts at boot", make_link))
+
+    if opts.venv:
+        actions += _plan_venv(opts, wheel)
+
+    new_manifest = {
+        "created_dirs": sorted(created),
+        "files": {**{rel: sha256(data) for rel, (data, _) in files.items()}, CONFIG: config_sha},
+        "enabled": opts.enable,
+    }
+    if manifest != new_manifest:
+        text = (json.dumps(new_manifest, indent=1, sort_keys=True) + "\n").encode()
+        actions.append(_write_action(root, MANIFEST, text, 0o644, "what uninstall removes"))
+
+    if actions and opts.hooks:
+        actions += _hooks_after_install(root, touched={a.path for a in actions})
+    return actions
+
+
+def _plan_venv(opts: Options, wheel: Path) -> list[Action]:
+    stamp = {
+        "wheel": wheel.name,
+        "wheel_content_sha256": wheel_digest(wheel),
+        "python": opts.python or default_python(),
+        "deps": "none (--no-deps)" if opts.no_deps else (f"wheelhouse {opts.find_links}" if opts.find_links else "index"),
+    }
+    try:
+        existing = json.loads((opts.root / VENV_STAMP).read_text())
+    except (OSError, ValueError):
+        existing = None
+    if existing == stamp:
+        return []
+    note = f"python {stamp['python']}, {wheel.name}, runtime deps from {stamp['deps']}; never torch"
+    return [Action("venv", VENV, note, lambda: make_venv(opts.root, opts, wheel, stamp))]
+
+
+def _hooks_after_install(root: Path, touched: set[str]) -> list[Action]:
+    def run(argv: list[str], what: str) -> Action:
+        return Action("run", argv[0].lstrip("/"), " ".join(argv), lambda: _run(argv, what))
+
+    if root != Path("/"):
+        # An image: create the user in its /etc/passwd now, so the first boot needs nothing else.
+        if (root / "etc/passwd").is_file() and SYSUSERS in touched:
+            return [run(["systemd-sysusers", f"--root={root}", str(root / SYSUSERS)], "create the coldpick user")]
+        return []
+    hooks = [
+        run(["systemd-sysusers", "/" + SYSUSERS], "create the coldpick user"),
+        run(["systemd-tmpfiles", "--create", "/" + TMPFILES], "create the state and logs folders"),
+        run(["udevadm", "control", "--reload-rules"], "reload the udev rules"),
+        run(["udevadm", "trigger", "--action=add", "--subsystem-match=tty", "--subsystem-match=video4linux"],
+            "apply the udev rules to plugged-in devices"),
+        run(["systemctl", "daemon-reload"], "reload systemd"),
+        run(["systemctl", "try-restart", "coldpick.service"], "restart a running coldpick"),
+    ]
+    return hooks
+
+
+def plan_uninstall(opts: Options) -> list[Action]:
+    """The actions that remove everything install put under `opts.root` (empty when nothing is there)."""
+    root = opts.root
+    manifest = _read_manifest(root)
+    actions: list[Action] = []
+    if root == Path("/") and opts.hooks and (root / UNIT).exists():
+        actions.append(Action("run", "usr/bin/systemctl", "systemctl stop coldpick.service",
+                              lambda: _run(["systemctl", "stop", "coldpick.service"], "stop coldpick")))
+    for rel in [ENABLE_LINK, UNIT, UDEV_RULE, SYSUSERS, TMPFILES]:
+        path = root / rel
+        if path.is_symlink() or path.exists():
+            actions.append(Action("remove", rel, "", path.unlink))
+    trees = [t for t in OWNED_TREES if not (opts.keep_data and t in DATA_TREES)]
+    for rel in trees:
+        path = root / rel
+        if path.is_symlink():
+            actions.append(Action("remove", rel, "", path.unlink))
+        elif path.exists():
+            actions.append(Action("remove", rel, "the whole folder", lambda p=path: shutil.rmtree(p)))
+    # Folders the first install had to make, deepest first, only if nothing else has moved in since.
+    for rel in sorted(manifest.get("created_dirs", []), key=lambda r: (-r.count("/"), r)):
+        if any(rel == t or rel.startswith(t + "/") for t in OWNED_TREES):
+            continue
+        if (root / rel).is_dir():
+            actions.append(Action("rmdir", rel, "if empty", lambda p=root / rel: _rmdir_if_empty(p)))
+    if actions and root == Path("/") and opts.hooks:
+        actions.append(Action("run", "usr/bin/systemctl", "systemctl daemon-reload",
+                              lambda: _run(["systemctl", "daemon-reload"], "reload systemd")))
+        actions.append(Action("run", "usr/bin/udevadm", "udevadm control --reload-rules",
+                              lambda: _run(["udevadm", "control", "--reload-rules"], "reload the udev rules")))
+    return actions
+
+
+def _rmdir_if_empty(path: Path) -> None:
+    try:
+        path.rmdir()
+    except OSError as exc:
+        if exc.errno not in (39, 17):  # ENOTEMPTY, EEXIST: someone else's files live there; keep it
+            raise
+
+
+def run_plan(actions: list[Action], dry_run: bool, echo: Callable[[str], None]) -> None:
+    """Print each action and, unless dry_run, apply it; a failing step raises DeployError naming it."""
+    for action in actions:
+        echo(("would " if dry_run else "") + str(action))
+        if dry_run:
+            continue
+        try:
+            action.apply()
+        except OSError as exc:
+            raise DeployError(f"{action.verb} /{action.path}: {exc.strerror or exc}") from None
+
+
+def install(opts: Options, echo: Callable[[str], None] = print) -> list[Action]:
+    """Plan and (unless dry_run) apply an install; returns the plan."""
+    _check_root(opts.root)
+    with tempfile.TemporaryDirectory(prefix="coldpick-deploy-") as workdir:
+        actions = plan_install(opts, Path(workdir))
+        run_plan(actions, opts.dry_run, echo)
+    return actions
+
+
+def uninstall(opts: Options, echo: Callable[[str], None] = print) -> list[Action]:
+    """Plan and (unless dry_run) apply an uninstall; returns the plan."""
+    _check_root(opts.root)
+    actions = plan_uninstall(opts)
+    run_plan(actions, opts.dry_run, echo)
+    return actions
+
+
+def _check_root(root: Path) -> None:
+    if not root.is_absolute():
+        raise DeployError(f"--root {root}: must be an absolute path")
+    if not root.is_dir():
+        raise DeployError(f"--root {root}: no such folder")

@@ -1,0 +1,252 @@
+"""The installer against real temporary roots: layout, idempotency, dry-run, config edits, uninstall."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from deploy import installer
+from deploy.errors import DeployError
+from deploy.installer import CONFIG, ENABLE_LINK, MANIFEST, UNIT, VENV, Options, install, uninstall
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def snapshot(root: Path) -> dict[str, tuple]:
+    """Every path under root with its type, mode, mtime and content hash (or link target)."""
+    out = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in dirnames + filenames:
+            path = Path(dirpath) / name
+            st = path.lstat()
+            rel = str(path.relative_to(root))
+            if path.is_symlink():
+                out[rel] = ("link", os.readlink(path))
+            elif path.is_dir():
+                out[rel] = ("dir", st.st_mode, st.st_mtime_ns)
+            else:
+                out[rel] = ("file", st.st_mode, st.st_mtime_ns, hashlib.sha256(path.read_bytes()).hexdigest())
+    return out
+
+
+def quiet(_line: str) -> None:
+    pass
+
+
+def test_install_twice_changes_nothing_and_uninstall_leaves_nothing(wheel, tmp_path):
+    opts = Options(root=tmp_path, venv=False, wheel=wheel)
+    first = install(opts, echo=quiet)
+    assert first
+    installed = snapshot(tmp_path)
+    for rel in [CONFIG, UNIT, ENABLE_LINK, MANIFEST, installer.UDEV_RULE, installer.SYSUSERS, installer.TMPFILES]:
+        assert rel in installed, rel
+    assert os.readlink(tmp_path / ENABLE_LINK) == "/" + UNIT
+    assert install(opts, echo=quiet) == []
+    assert snapshot(tmp_path) == installed
+    assert uninstall(opts, echo=quiet)
+    assert list(tmp_path.iterdir()) == []
+    assert uninstall(opts, echo=quiet) == []
+
+
+def test_dry_run_changes_nothing_and_shows_the_plan(wheel, tmp_path):
+    lines: list[str] = []
+    plan = install(Options(root=tmp_path, venv=False, dry_run=True, wheel=wheel), echo=lines.append)
+    assert list(tmp_path.iterdir()) == []
+    assert any(line.startswith("would write") and CONFIG in line for line in lines)
+    assert len(lines) == len(plan)
+    install(Options(root=tmp_path, venv=False, wheel=wheel), echo=quiet)
+    before = snapshot(tmp_path)
+    lines.clear()
+    uninstall(Options(root=tmp_path, dry_run=True), echo=lines.append)
+    assert snapshot(tmp_path) == before
+    assert any(line.startswith("would remove") and "/opt/coldpick" in line for line in lines)
+
+
+def test_uninstall_keeps_folders_that_held_other_files(wheel, tmp_path):
+    other_rule = tmp_path / "etc/udev/rules.d/50-other.rules"
+    other_rule.parent.mkdir(parents=True)
+    other_rule.write_text('SUBSYSTEM=="tty", MODE="0660"\n')
+    install(Options(root=tmp_path, venv=False, wheel=wheel), echo=quiet)
+    # What systemd makes at the first start (StateDirectory=, LogsDirectory=): uninstall removes it too.
+    for rel in ["var/lib/coldpick/counters.json", "var/log/coldpick/fault-0001.log"]:
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text("x")
+    uninstall(Options(root=tmp_path), echo=quiet)
+    assert other_rule.read_text()
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
+    # var/lib and var/log were not made by install, so they stay (as on a real box); coldpick's own are gone.
+    assert left == ["etc", "etc/udev", "etc/udev/rules.d", "etc/udev/rules.d/50-other.rules",
+                    "var", "var/lib", "var/log"]
+
+
+def test_uninstall_keep_data_keeps_config_and_state(wheel, tmp_path):
+    install(Options(root=tmp_path, venv=False, wheel=wheel), echo=quiet)
+    (tmp_path / "etc/coldpick/calibration.json").write_text("{}")
+    (tmp_path / "var/lib/coldpick").mkdir(parents=True)
+    uninstall(Options(root=tmp_path, keep_data=True), echo=quiet)
+    assert (tmp_path / CONFIG).is_file() and (tmp_path / "etc/coldpick/calibration.json").is_file()
+    assert (tmp_path / "var/lib/coldpick").is_dir()
+    assert not (tmp_path / UNIT).exists() and not (tmp_path / "opt/coldpick").exists()
+
+
+def test_edited_config_is_kept_and_a_changed_template_goes_beside_it(wheel, tmp_path, monkeypatch):
+    opts = Options(root=tmp_path, venv=False, wheel=wheel)
+    install(opts, echo=quiet)
+    config = tmp_path / CONFIG
+    edited = config.read_text().replace("threads = 2", "threads = 1")
+    assert edited != config.read_text()
+    config.write_text(edited)
+    assert install(opts, echo=quiet) == []  # an edit alone is the user's business
+    assert config.read_text() == edited
+
+    original = installer.config_template
+    monkeypatch.setattr(installer, "config_template", lambda text=None: original(text) + "# upgraded\n")
+    plan = install(opts, echo=quiet)
+    assert [a.path for a in plan if a.verb == "write"] == [CONFIG + ".new", MANIFEST] or \
+        [a.path for a in plan if a.verb == "write"] == [CONFIG + ".new"]
+    assert config.read_text() == edited
+    assert (tmp_path / (CONFIG + ".new")).read_text().endswith("# upgraded\n")
+    assert install(opts, echo=quiet) == []
+
+
+def test_untouched_config_follows_a_changed_template(wheel, tmp_path, monkeypatch):
+    opts = Options(root=tmp_path, venv=False, wheel=wheel)
+    install(opts, echo=quiet)
+    original = installer.config_template
+    monkeypatch.setattr(installer, "config_template", lambda text=None: original(text) + "# upgraded\n")
+    install(opts, echo=quiet)
+    assert (tmp_path / CONFIG).read_text().endswith("# upgraded\n")
+    assert not (tmp_path / (CONFIG + ".new")).exists()
+    assert install(opts, echo=quiet) == []
+
+
+def test_config_template_is_the_runtime_default_with_the_box_devices():
+    from edge_runtime.config import load_config
+
+    text = installer.config_template()
+    import tomllib
+
+    parsed = tomllib.loads(text)
+    assert parsed["source"]["url"] == "zed:/dev/coldpick-cam"
+    assert parsed["link"]["url"] == "serial:///dev/coldpick-mcu?baud=921600"
+    assert parsed["stereo"]["calibration"] == "/etc/coldpick/calibration.json"
+    default = tomllib.loads((ROOT / "edge_runtime/default.toml").read_text())
+    assert parsed["model"] == default["model"] and parsed["planner"] == default["planner"]
+
+
+def test_config_template_is_accepted_by_the_runtime_loader(tmp_path):
+    from edge_runtime.config import load_config
+
+    path = tmp_path / "coldpick.toml"
+    path.write_text(installer.config_template())
+    config = load_config(path)
+    assert config.link.url == "serial:///dev/coldpick-mcu?baud=921600"
+
+
+def test_template_refuses_a_default_toml_without_the_keys(monkeypatch):
+    monkeypatch.setitem(installer.BOX_CONFIG, ("source", "no_such_key"), "x")
+    with pytest.raises(DeployError, match=r"\[source\] no_such_key"):
+        installer.config_template()
+
+
+def test_image_root_gets_the_user_created_in_its_passwd(wheel, tmp_path):
+    if shutil.which("systemd-sysusers") is None:
+        pytest.skip("systemd-sysusers is not installed")
+    etc = tmp_path / "etc"
+    etc.mkdir()
+    for name in ["passwd", "group", "shadow", "gshadow"]:
+        if Path("/etc", name).is_file():
+            shutil.copy2(Path("/etc", name), etc / name)
+    opts = Options(root=tmp_path, venv=False, wheel=wheel)
+    install(opts, echo=quiet)
+    user = [line for line in (etc / "passwd").read_text().splitlines() if line.startswith("coldpick:")]
+    assert len(user) == 1 and user[0].endswith(":/var/lib/coldpick:/usr/sbin/nologin")
+    assert install(opts, echo=quiet) == []
+    if shutil.which("systemd-tmpfiles") and os.geteuid() == 0:
+        # The tmpfiles entry against the image: the state and logs folders, owned by the new user.
+        subprocess.run(["systemd-tmpfiles", f"--root={tmp_path}", "--create",
+                        str(tmp_path / installer.TMPFILES)], check=True, capture_output=True)
+        uid = int(user[0].split(":")[2])
+        for rel in ["var/lib/coldpick", "var/log/coldpick"]:
+            st = (tmp_path / rel).stat()
+            assert (st.st_uid, st.st_mode & 0o777) == (uid, 0o750), rel
+        uninstall(opts, echo=quiet)
+        assert not (tmp_path / "var/lib/coldpick").exists() and not (tmp_path / "var/log/coldpick").exists()
+
+
+def test_cli_refuses_a_relative_root_in_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "deploy", "install", "--root", "relative/dir"],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "coldpick deploy: error: --root relative/dir: must be an absolute path"
+
+
+def test_cli_dry_run_prints_the_plan(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "deploy", "install", "--root", str(tmp_path),
+                           "--no-venv", "--dry-run"], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert "would write     /etc/systemd/system/coldpick.service  (new)" in proc.stdout
+    assert proc.stdout.strip().endswith(f"planned under {tmp_path}")
+    assert list(tmp_path.iterdir()) == []
+
+
+# ---- with a real venv (the venv_root fixture, conftest.py; the full one is the slow test) ----
+
+
+def test_venv_is_installed_for_its_final_path_and_holds_no_torch(venv_root):
+    venv = venv_root / VENV
+    shebang = (venv / "bin/coldpick").read_text().splitlines()[0]
+    assert shebang == "#!/opt/coldpick/venv/bin/python"
+    for path in [*(venv / "bin").iterdir(), venv / "pyvenv.cfg"]:
+        if path.is_file() and not path.is_symlink():
+            assert str(venv_root).encode() not in path.read_bytes(), path
+    pyc = next((venv / "lib").rglob("edge_runtime/__pycache__/cli.*.pyc"))
+    assert b"/opt/coldpick/venv/lib/" in pyc.read_bytes() and str(venv_root).encode() not in pyc.read_bytes()
+    py = str(venv / "bin/python")
+    out = subprocess.run([py, "-I", "-c", "import importlib.util as u, edge_runtime; print(u.find_spec('torch'), edge_runtime.__file__)"],
+                         capture_output=True, text=True, check=True, cwd=venv_root).stdout.split()
+    assert out[0] == "None"
+    assert out[1].startswith(str(venv))  # its own copy, not the checkout
+    errors = subprocess.run([py, "-I", "-c", "import edge_runtime.errors as e; print(e.EX_CONFIG)"],
+                            capture_output=True, text=True, check=True)
+    assert errors.stdout.strip() == "78"
+
+
+def test_venv_install_twice_changes_nothing(venv_root, venv_opts):
+    before = snapshot(venv_root)
+    assert install(Options(root=venv_root, **venv_opts), echo=quiet) == []
+    assert snapshot(venv_root) == before
+
+
+def test_another_interpreter_or_wheel_rebuilds_the_venv(tmp_path, venv_root, venv_opts):
+    stamp = json.loads((venv_root / installer.VENV_STAMP).read_text())
+    assert stamp["deps"] == "none (--no-deps)"
+    plan = installer.plan_install(Options(root=venv_root, **{**venv_opts, "python": "/usr/bin/python3-other"}), tmp_path)
+    assert [a.verb for a in plan] == ["venv"]
+    other = tmp_path / venv_opts["wheel"].name
+    with zipfile.ZipFile(venv_opts["wheel"]) as src, zipfile.ZipFile(other, "w") as dst:
+        for item in src.infolist():
+            dst.writestr(item, src.read(item) + (b"\n" if item.filename.endswith("edge_runtime/__init__.py") else b""))
+    plan = installer.plan_install(Options(root=venv_root, **{**venv_opts, "wheel": other}), tmp_path)
+    assert [a.verb for a in plan] == ["venv"]
+
+
+@pytest.mark.slow
+def test_full_venv_runs_the_runtime(tmp_path):
+    """The real path: runtime deps from the package index (or pip's cache); a few hundred MB, ~15-60 s."""
+    install(Options(root=tmp_path), echo=quiet)
+    py = str(tmp_path / VENV / "bin/python")
+    code = "import numpy, cv2, onnxruntime, serial, importlib.util as u; assert u.find_spec('torch') is None"
+    subprocess.run([py, "-c", code], check=True, cwd=tmp_path)
+    subprocess.run([py, "-m", "edge_runtime.cli", "--help"], check=True, capture_output=True, cwd=tmp_path)
+    assert install(Options(root=tmp_path), echo=quiet) == []
+    uninstall(Options(root=tmp_path), echo=quiet)
+    assert list(tmp_path.iterdir()) == []
