@@ -128,7 +128,7 @@ class Env:
     """What a console test works with: the server, the loop thread, a client and the audit file."""
 
     server: ConsoleServer
-    loop: RecordingLoop
+    loop: object  # RecordingLoop or RealPartsLoop
     client: Client
     audit_path: object
     user: str = USER
@@ -139,3 +139,146 @@ class Env:
 
     def audit(self) -> list[dict]:
         return [json.loads(line) for line in self.audit_path.read_text().splitlines()]
+
+
+@dataclass
+class Frame:
+    """What the loop needs of a capture frame."""
+
+    left: np.ndarray
+    right: np.ndarray
+    t_capture: float
+    seq: int
+    truth: list
+
+
+class RenderedStereoSource:
+    """One synthetic scene from sim.stereo, fresh sensor noise per frame, paced at the camera's rate."""
+
+    def __init__(self, seed: int, fps: float):
+        from sim.effects import Conditions
+        from sim.rig import StereoRig
+        from sim.scene import generate_scene
+        from sim.stereo import StereoCamera, render_stereo
+
+        rig = StereoRig.zed2i()
+        self.render = render_stereo(rig, generate_scene(rig, seed))
+        rng = np.random.default_rng(seed)
+        self.camera = StereoCamera(rig, self.render, Conditions.sample(rng), lens_seed=seed)
+        self.rng = rng
+        self.period_s = 1.0 / fps
+        self.seq = 0
+        self.t_next = time.monotonic()
+
+    def next_frame(self, timeout_s: float) -> Frame:
+        pause = self.t_next - time.monotonic()
+        if pause > 0:
+            time.sleep(pause)
+        self.t_next = max(time.monotonic(), self.t_next + self.period_s)
+        left, right = self.camera.capture(self.rng)
+        self.seq += 1
+        return Frame(left, right, time.monotonic(), self.seq, self.render.truth)
+
+    def close(self) -> None:
+        pass
+
+
+class RealPartsLoop:
+    """The edge loop's stages from the real parts, publishing to the console on its own thread.
+
+    Synthetic camera (edge_runtime.capture `sim`), rectification and stereo localization from the shipped
+    calibration, the firmware emulator on a pty through the host link, and plan.Picker's checked moves.
+    Detections are the sim's ground-truth boxes (mapped to rectified pixels): there is no trained model to
+    run in a unit test, and the console shows whatever detections the loop publishes.
+    """
+
+    def __init__(self, bridge_kwargs: dict | None = None):
+        from calib.calibfile import load_or_default
+        from console.operator import OperatorControl
+        from edge_runtime.capture import open_capture
+        from edge_runtime.config import load_config
+        from edge_runtime.locate import Locator
+        from edge_runtime.plan import Picker
+        from edge_runtime.rectify import Rectifier
+        from firmware_protocol.link import open_link
+
+        self.config = cfg = load_config()
+        calibration = load_or_default(cfg.stereo.calibration)
+        self.rectifier = Rectifier(calibration)
+        self.locator = Locator(calibration)
+        try:
+            self.capture = open_capture("sim", cfg.source)
+        except ModuleNotFoundError:  # sim.live not landed yet: the same renderer, one scene, noise per frame
+            self.capture = RenderedStereoSource(seed=cfg.source.seed, fps=cfg.source.fps)
+        self.link = open_link("emu?time_scale=20")
+        self.picker = Picker(self.link, cfg.planner, cfg.workspace)
+        self.control = OperatorControl(self.link, move=self.picker.move, standoff_m=cfg.planner.standoff_m)
+        self.bridge = ConsoleBridge(urgent=self.control.urgent, **(bridge_kwargs or {}))
+        self.stop = threading.Event()
+        self.errors: list[BaseException] = []
+        self.picker.home()
+        self._thread = threading.Thread(target=self._run, name="test-loop", daemon=True)
+
+    def start(self) -> "RealPartsLoop":
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self.stop.set()
+        self._thread.join(10)
+        self.capture.close()
+        self.link.close()
+
+    def truth_dets(self, truth) -> np.ndarray:
+        """(M, 6) xyxy_px, conf, cls in rectified pixels from the sim's per-carton truth (unignored only)."""
+        rows = []
+        for t in truth:
+            if t.left.ignore or not np.isfinite(t.left.xyxy_px).all():
+                continue
+            x1, y1, x2, y2 = t.left.xyxy_px
+            corners = self.rectifier.raw_to_rect_px(np.array([[x1, y1], [x2, y1], [x1, y2], [x2, y2]]))
+            (u1, v1), (u2, v2) = corners.min(axis=0), corners.max(axis=0)
+            rows.append([u1, v1, u2, v2, 1.0, 0])
+        return np.array(rows, np.float32).reshape(-1, 6)
+
+    def _run(self) -> None:
+        try:
+            while not self.stop.is_set():
+                frame = self.capture.next_frame(timeout_s=2.0)
+                stage_ms = {}
+                t = time.monotonic()
+                left_rect, right_rect = self.rectifier.rectify(frame.left, frame.right)
+                stage_ms["rectify"] = (time.monotonic() - t) * 1e3
+                dets = self.truth_dets(frame.truth)
+                t = time.monotonic()
+                located = self.locator.locate(left_rect, right_rect, dets)
+                stage_ms["locate"] = (time.monotonic() - t) * 1e3
+                status = self.link.get_status()
+                self.bridge.publish(Snapshot(
+                    seq=frame.seq, t_capture=frame.t_capture, frame_bgr=left_rect, dets=dets,
+                    xyz_world_m=located.xyz_world_m, stage_ms=stage_ms,
+                    e2e_ms=(time.monotonic() - frame.t_capture) * 1e3, link=self.link.stats.as_dict(), mcu=status,
+                    mode=self.control.mode, system_on=self.control.system_on))
+                self.bridge.dispatch(self.control.handle)
+        except BaseException as exc:  # surfaced by the fixture, never swallowed
+            self.errors.append(exc)
+            raise
+
+
+@pytest.fixture
+def real_loop_console(tmp_path, users_file):
+    """A console over RealPartsLoop: Env plus .link (with .link.emulator) and .control."""
+    from console.auth import load_users
+
+    loop = RealPartsLoop().start()
+    settings = ConsoleSettings(enabled=True, port=0, users_file=str(users_file),
+                               audit_log=str(tmp_path / "audit.jsonl"), command_timeout_s=10.0)
+    server = ConsoleServer(settings, loop.bridge, load_users(users_file)).start()
+    env = Env(server, loop, Client(server.url), tmp_path / "audit.jsonl")
+    env.link, env.control = loop.link, loop.control
+    try:
+        yield env
+    finally:
+        server.close()
+        loop.close()
+        assert not loop.errors, loop.errors
