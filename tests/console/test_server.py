@@ -174,3 +174,26 @@ def test_logout_ends_the_session(console_env):
     assert status == 200 and "Max-Age=0" in resp.getheader("Set-Cookie")
     assert client.json("GET", "/api/state")[0] == 401
     assert console_env.audit()[-1]["action"] == "logout"
+
+
+def test_refused_requests_leave_the_real_controller_untouched(real_loop_console):
+    """Against the emulator over a pty: no session, or a session without the CSRF token, moves nothing."""
+    env = real_loop_console
+    emulator = env.link.emulator
+    before = (emulator.position_world_m(), env.link.get_status().state, env.control.mode)
+    anonymous = env.new_client()
+    for cmd in ({"action": "estop"}, {"action": "mode", "mode": "manual"}, {"action": "system", "on": False}):
+        assert anonymous.command(cmd, csrf="x")[0] == 401
+    client = env.client
+    client.login()
+    for cmd in ({"action": "estop"}, {"action": "mode", "mode": "manual"}, {"action": "home"}):
+        assert client.command(cmd, csrf=None)[0] == 403
+        assert client.command(cmd, csrf="forged-token")[0] == 403
+    time.sleep(0.3)
+    assert (emulator.position_world_m(), env.link.get_status().state, env.control.mode) == before
+    assert not [e for e in emulator.log_entries("exec") if e.name in ("ESTOP", "MOVE_TO", "STOP")]
+    # ...while the same commands with the token do reach it, through the loop's checks
+    assert client.command({"action": "mode", "mode": "manual"})[0] == 200
+    status, body, _ = client.command({"action": "jog", "axis": "z", "step_m": 0.1})
+    assert status == 409 and "outside the envelope" in body["message"]  # z is at its top: the planner refuses
+    assert emulator.position_world_m() == before[0]
