@@ -240,13 +240,13 @@ def test_another_interpreter_or_wheel_rebuilds_the_venv(tmp_path, venv_root, ven
 
 
 @pytest.mark.slow
-def test_full_venv_runs_the_runtime(tmp_path):
+def test_full_venv_runs_the_runtime(wheel, tmp_path):
     """The real path: runtime deps from the package index (or pip's cache); a few hundred MB, ~15-60 s."""
-    install(Options(root=tmp_path), echo=quiet)
+    install(Options(root=tmp_path, wheel=wheel), echo=quiet)
     py = str(tmp_path / VENV / "bin/python")
     code = "import numpy, cv2, onnxruntime, serial, importlib.util as u; assert u.find_spec('torch') is None"
     subprocess.run([py, "-c", code], check=True, cwd=tmp_path)
     subprocess.run([py, "-m", "edge_runtime.cli", "--help"], check=True, capture_output=True, cwd=tmp_path)
-    assert install(Options(root=tmp_path), echo=quiet) == []
+    assert install(Options(root=tmp_path, wheel=wheel), echo=quiet) == []
     uninstall(Options(root=tmp_path), echo=quiet)
     assert list(tmp_path.iterdir()) == []
