@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import http.client
+import socket
+from contextlib import ExitStack
 import json
 import threading
 import time
@@ -116,7 +118,7 @@ def console_env(tmp_path, users_file):
     thread.start()
     server = ConsoleServer(settings, bridge, load_users(users_file)).start()
     try:
-        yield Env(server, loop, Client(server.url), tmp_path / "audit.jsonl")
+        yield Env(server, loop, Client(server.url), tmp_path / "audit.jsonl", server.url)
     finally:
         loop.stop.set()
         thread.join(2)
@@ -127,15 +129,16 @@ def console_env(tmp_path, users_file):
 class Env:
     """What a console test works with: the server, the loop thread, a client and the audit file."""
 
-    server: ConsoleServer
-    loop: object  # RecordingLoop or RealPartsLoop
+    server: ConsoleServer | None  # None when the loop's own glue started it (EdgeLoopUnderTest)
+    loop: object  # RecordingLoop or EdgeLoopUnderTest
     client: Client
     audit_path: object
+    url: str = ""
     user: str = USER
     password: str = PASSWORD
 
     def new_client(self) -> Client:
-        return Client(self.server.url)
+        return Client(self.url)
 
     def audit(self) -> list[dict]:
         return [json.loads(line) for line in self.audit_path.read_text().splitlines()]
@@ -183,53 +186,21 @@ class RenderedStereoSource:
         pass
 
 
-class RealPartsLoop:
-    """The edge loop's stages from the real parts, publishing to the console on its own thread.
+class TruthPerception:
+    """edge_runtime.loop.Perception with the sim's ground-truth boxes in place of the ONNX detector.
 
-    Synthetic camera (edge_runtime.capture `sim`), rectification and stereo localization from the shipped
-    calibration, the firmware emulator on a pty through the host link, and plan.Picker's checked moves.
-    Detections are the sim's ground-truth boxes (mapped to rectified pixels): there is no trained model to
-    run in a unit test, and the console shows whatever detections the loop publishes.
+    Rectification and stereo localization are the real stages; there is no trained model to run in a unit
+    test, and the console shows whatever detections the loop publishes.
     """
 
-    def __init__(self, bridge_kwargs: dict | None = None):
-        from calib.calibfile import load_or_default
-        from console.operator import OperatorControl
-        from edge_runtime.capture import open_capture
-        from edge_runtime.config import load_config
+    def __init__(self, calibration):
         from edge_runtime.locate import Locator
-        from edge_runtime.plan import Picker
         from edge_runtime.rectify import Rectifier
-        from firmware_protocol.link import open_link
 
-        self.config = cfg = load_config()
-        calibration = load_or_default(cfg.stereo.calibration)
         self.rectifier = Rectifier(calibration)
         self.locator = Locator(calibration)
-        try:
-            self.capture = open_capture("sim", cfg.source)
-        except ModuleNotFoundError:  # sim.live not landed yet: the same renderer, one scene, noise per frame
-            self.capture = RenderedStereoSource(seed=cfg.source.seed, fps=cfg.source.fps)
-        self.link = open_link("emu?time_scale=20")
-        self.picker = Picker(self.link, cfg.planner, cfg.workspace)
-        self.control = OperatorControl(self.link, move=self.picker.move, standoff_m=cfg.planner.standoff_m)
-        self.bridge = ConsoleBridge(urgent=self.control.urgent, **(bridge_kwargs or {}))
-        self.stop = threading.Event()
-        self.errors: list[BaseException] = []
-        self.picker.home()
-        self._thread = threading.Thread(target=self._run, name="test-loop", daemon=True)
 
-    def start(self) -> "RealPartsLoop":
-        self._thread.start()
-        return self
-
-    def close(self) -> None:
-        self.stop.set()
-        self._thread.join(10)
-        self.capture.close()
-        self.link.close()
-
-    def truth_dets(self, truth) -> np.ndarray:
+    def dets(self, truth) -> np.ndarray:
         """(M, 6) xyxy_px, conf, cls in rectified pixels from the sim's per-carton truth (unignored only)."""
         rows = []
         for t in truth:
@@ -241,44 +212,84 @@ class RealPartsLoop:
             rows.append([u1, v1, u2, v2, 1.0, 0])
         return np.array(rows, np.float32).reshape(-1, 6)
 
-    def _run(self) -> None:
+    def __call__(self, frame):
+        from edge_runtime.loop import Seen
+
+        stage_ms = {}
+        t = time.monotonic()
+        left_rect, right_rect = self.rectifier.rectify(frame.left, frame.right)
+        stage_ms["rectify"] = (time.monotonic() - t) * 1e3
+        dets = self.dets(frame.truth)
+        t = time.monotonic()
+        located = self.locator.locate(left_rect, right_rect, dets)
+        stage_ms["locate"] = (time.monotonic() - t) * 1e3
+        return Seen(dets, located.xyz_world_m, located.confidence, np.asarray(located.ok, bool), stage_ms,
+                    left_rect=left_rect)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class EdgeLoopUnderTest:
+    """edge_runtime.loop.EdgeLoop with the console attached exactly as `coldpick run` does, on a thread."""
+
+    def __init__(self, console: dict):
+        from calib.calibfile import load_or_default
+        from edge_runtime.capture import CaptureStats, open_capture
+        from edge_runtime.config import load_config
+        from edge_runtime.loop import EdgeLoop
+        from edge_runtime.run_cli import attach_console, wire_sim_to_emulator
+        from firmware_protocol.link import open_link
+
+        overrides = {"link.emulator_time_scale": 20.0, **{f"console.{k}": v for k, v in console.items()}}
+        self.config = cfg = load_config(overrides=overrides)
+        self.stack = ExitStack()
+        self.link = open_link(f"emu?time_scale={cfg.link.emulator_time_scale}")
+        self.stack.callback(self.link.close)
         try:
-            while not self.stop.is_set():
-                frame = self.capture.next_frame(timeout_s=2.0)
-                stage_ms = {}
-                t = time.monotonic()
-                left_rect, right_rect = self.rectifier.rectify(frame.left, frame.right)
-                stage_ms["rectify"] = (time.monotonic() - t) * 1e3
-                dets = self.truth_dets(frame.truth)
-                t = time.monotonic()
-                located = self.locator.locate(left_rect, right_rect, dets)
-                stage_ms["locate"] = (time.monotonic() - t) * 1e3
-                status = self.link.get_status()
-                self.bridge.publish(Snapshot(
-                    seq=frame.seq, t_capture=frame.t_capture, frame_bgr=left_rect, dets=dets,
-                    xyz_world_m=located.xyz_world_m, stage_ms=stage_ms,
-                    e2e_ms=(time.monotonic() - frame.t_capture) * 1e3, link=self.link.stats.as_dict(), mcu=status,
-                    mode=self.control.mode, system_on=self.control.system_on))
-                self.bridge.dispatch(self.control.handle)
-        except BaseException as exc:  # surfaced by the fixture, never swallowed
-            self.errors.append(exc)
-            raise
+            self.capture = open_capture("sim", cfg.source)
+            wire_sim_to_emulator(self.capture.backend.stack, self.link.emulator)
+        except ModuleNotFoundError:  # sim.live not landed yet: the same renderer, one scene, noise per frame
+            self.capture = RenderedStereoSource(seed=cfg.source.seed, fps=cfg.source.fps)
+            self.capture.stats = CaptureStats()
+        self.stack.callback(self.capture.close)
+        self.stop = threading.Event()
+        perception = TruthPerception(load_or_default(cfg.stereo.calibration))
+        self.loop = EdgeLoop(cfg, self.capture, self.link, perception, stop=self.stop)
+        attach_console(self.loop, cfg, self.stack)
+        self.bridge, self.control = self.loop.bridge, self.loop.control
+        self.report = None
+        self._thread = threading.Thread(target=self._run, name="edge-loop", daemon=True)
+
+    def _run(self) -> None:
+        self.report = self.loop.run()
+
+    def start(self) -> "EdgeLoopUnderTest":
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self.stop.set()
+        self._thread.join(30)
+        self.stack.close()
 
 
 @pytest.fixture
 def real_loop_console(tmp_path, users_file):
-    """A console over RealPartsLoop: Env plus .link (with .link.emulator) and .control."""
-    from console.auth import load_users
-
-    loop = RealPartsLoop().start()
-    settings = ConsoleSettings(enabled=True, port=0, users_file=str(users_file),
-                               audit_log=str(tmp_path / "audit.jsonl"), command_timeout_s=10.0)
-    server = ConsoleServer(settings, loop.bridge, load_users(users_file)).start()
-    env = Env(server, loop, Client(server.url), tmp_path / "audit.jsonl")
+    """The console of a real EdgeLoop (emulator over a pty): Env plus .link (.link.emulator) and .control."""
+    port = free_port()
+    audit = tmp_path / "audit.jsonl"
+    loop = EdgeLoopUnderTest({"enabled": True, "port": port, "users_file": str(users_file),
+                              "audit_log": str(audit), "command_timeout_s": 30.0})
+    loop.start()
+    url = f"http://127.0.0.1:{port}/"
+    env = Env(None, loop, Client(url), audit, url)
     env.link, env.control = loop.link, loop.control
     try:
         yield env
     finally:
-        server.close()
         loop.close()
-        assert not loop.errors, loop.errors
+        assert loop.report is not None and loop.report.stop_reason.startswith("stopped"), loop.report

@@ -1,4 +1,4 @@
-"""A real headless Chromium on the console of a running loop (synthetic camera, firmware emulator on a pty).
+"""A real headless Chromium on the console of the real edge loop (synthetic camera, emulator on a pty).
 
 Log in; see a frame and its detections; switch to manual and jog (the emulator's axes move by the step);
 e-stop (latched on the emulator, further motion refused) then reset. Skipped only when Debian's
@@ -27,7 +27,7 @@ def _detection_rows(page) -> list[list[str]]:
 def test_operator_logs_in_watches_jogs_and_estops(real_loop_console, tmp_path):
     env = real_loop_console
     emulator = env.link.emulator
-    with HeadlessConsole(env.server.url) as page:
+    with HeadlessConsole(env.url) as page:
         # 1. log in
         page.wait(lambda: page.by_id("login").is_displayed(), "the login form")
         page.login(env.user, env.password)
@@ -41,7 +41,6 @@ def test_operator_logs_in_watches_jogs_and_estops(real_loop_console, tmp_path):
         assert located, rows
         x_m, y_m, z_m = (float(v) for v in located[0][3:6])
         assert 0.0 <= x_m <= 2.4 and 0.8 <= y_m <= 3.2 and 0.0 <= z_m <= 2.2  # a face in front of the camera
-        assert env.server.video.encoded >= 3
 
         # 3. manual mode, then jog X+ by 10 mm: the emulator's axis moves by exactly that
         page.click("btn-manual")

@@ -177,23 +177,38 @@ def test_logout_ends_the_session(console_env):
 
 
 def test_refused_requests_leave_the_real_controller_untouched(real_loop_console):
-    """Against the emulator over a pty: no session, or a session without the CSRF token, moves nothing."""
+    """Against the real loop and the emulator over a pty: without a session, or without the CSRF token,
+    nothing reaches the controller (the emulator's execution log) and the loop's mode and switch stay."""
     env = real_loop_console
     emulator = env.link.emulator
-    before = (emulator.position_world_m(), env.link.get_status().state, env.control.mode)
-    anonymous = env.new_client()
-    for cmd in ({"action": "estop"}, {"action": "mode", "mode": "manual"}, {"action": "system", "on": False}):
-        assert anonymous.command(cmd, csrf="x")[0] == 401
     client = env.client
     client.login()
-    for cmd in ({"action": "estop"}, {"action": "mode", "mode": "manual"}, {"action": "home"}):
+    assert client.command({"action": "mode", "mode": "manual"})[0] == 200  # the loop stops picking on its own
+    assert client.command({"action": "home"})[0] == 200  # home is the top of Z: a known place to start from
+    deadline = time.monotonic() + 20
+    while (st := env.link.get_status()).moving or st.state == "HOMING" or not st.homed:
+        assert time.monotonic() < deadline, "the gantry never came to rest at home"
+        time.sleep(0.05)
+
+    def controller_state():
+        changes = [e for e in emulator.log_entries("exec") if e.name in STATE_CHANGING]
+        return len(changes), emulator.position_world_m(), env.link.get_status().state, env.control.mode, \
+            env.control.system_on
+
+    before = controller_state()
+    anonymous = env.new_client()
+    attempts = ({"action": "estop"}, {"action": "mode", "mode": "auto"}, {"action": "system", "on": False},
+                {"action": "jog", "axis": "x", "step_m": 0.05}, {"action": "home"}, {"action": "suction", "on": True})
+    for cmd in attempts:
+        assert anonymous.command(cmd, csrf="x")[0] == 401
         assert client.command(cmd, csrf=None)[0] == 403
         assert client.command(cmd, csrf="forged-token")[0] == 403
     time.sleep(0.3)
-    assert (emulator.position_world_m(), env.link.get_status().state, env.control.mode) == before
-    assert not [e for e in emulator.log_entries("exec") if e.name in ("ESTOP", "MOVE_TO", "STOP")]
-    # ...while the same commands with the token do reach it, through the loop's checks
-    assert client.command({"action": "mode", "mode": "manual"})[0] == 200
+    assert controller_state() == before
+    # ...while with the token a command does reach the loop, and its checks: z is at the top of the envelope
     status, body, _ = client.command({"action": "jog", "axis": "z", "step_m": 0.1})
-    assert status == 409 and "outside the envelope" in body["message"]  # z is at its top: the planner refuses
-    assert emulator.position_world_m() == before[0]
+    assert status == 409 and "outside the envelope" in body["message"], body
+    assert controller_state() == before
+
+
+STATE_CHANGING = {"ESTOP", "STOP", "MOVE_TO", "HOME", "SUCTION", "RESET"}
