@@ -14,7 +14,8 @@ Everything it installs, relative to the root (`/` on a live box, an image's moun
 Installing computes a plan of actions against what is already there and applies only those, so a second
 run with the same inputs is an empty plan. A config file with local edits is never overwritten: the new
 template goes beside it as `coldpick.toml.new`. Uninstall removes all of it, plus the state and logs folders
-that systemd made for the unit, and the folders the first install had to create.
+that systemd made for the unit, and the folders the first install had to create. The `coldpick` system
+user, once created, stays in /etc/passwd (as Debian packages leave theirs), so file ownership stays stable.
 """
 
 from __future__ import annotations
@@ -343,8 +344,8 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
                 actions.append(_write_action(root, CONFIG + ".new", template, 0o644,
                                              f"/{CONFIG} has local edits and is kept; merge this by hand"))
 
+    link = root / ENABLE_LINK
     if opts.enable:
-        link = root / ENABLE_LINK
         target = "/" + UNIT
         if not link.is_symlink() or os.readlink(link) != target:
             def make_link(link=link, target=target):
@@ -352,6 +353,8 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
                     link.unlink()
                 link.symlink_to(target)
             actions.append(Action("symlink", ENABLE_LINK, f"-> {target}, starts at boot", make_link))
+    elif link.is_symlink():
+        actions.append(Action("remove", ENABLE_LINK, "--no-enable: not started at boot", link.unlink))
 
     if opts.venv:
         actions += _plan_venv(opts, wheel)

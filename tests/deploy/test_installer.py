@@ -250,3 +250,29 @@ def test_full_venv_runs_the_runtime(wheel, tmp_path):
     assert install(Options(root=tmp_path, wheel=wheel), echo=quiet) == []
     uninstall(Options(root=tmp_path), echo=quiet)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_live_root_plan_ends_with_the_system_hooks(wheel, tmp_path):
+    """On / the plan (only planned here, never applied) creates the user, reloads udev and systemd, restarts."""
+    if (Path("/") / UNIT).exists():
+        pytest.skip("coldpick is installed on this machine")
+    plan = installer.plan_install(Options(root=Path("/"), venv=False, wheel=wheel), tmp_path)
+    hooks = [a.note for a in plan if a.verb == "run"]
+    assert hooks == [
+        "systemd-sysusers /etc/sysusers.d/coldpick.conf",
+        "systemd-tmpfiles --create /etc/tmpfiles.d/coldpick.conf",
+        "udevadm control --reload-rules",
+        "udevadm trigger --action=add --subsystem-match=tty --subsystem-match=video4linux",
+        "systemctl daemon-reload",
+        "systemctl try-restart coldpick.service",
+    ]
+    assert not (Path("/") / UNIT).exists()
+    assert installer.plan_uninstall(Options(root=Path("/"))) == []
+
+
+def test_no_enable_removes_the_boot_symlink(wheel, tmp_path):
+    install(Options(root=tmp_path, venv=False, wheel=wheel), echo=quiet)
+    plan = install(Options(root=tmp_path, venv=False, wheel=wheel, enable=False), echo=quiet)
+    assert [(a.verb, a.path) for a in plan][0] == ("remove", ENABLE_LINK)
+    assert not (tmp_path / ENABLE_LINK).is_symlink()
+    assert install(Options(root=tmp_path, venv=False, wheel=wheel, enable=False), echo=quiet) == []
