@@ -8,6 +8,7 @@ ProtocolError
  |    +-- HandshakeError   HELLO failed or the protocol major versions differ
  |    +-- McuResetDetected the MCU rebooted under us (it lost its session and its homing)
  +-- CommandFailed     the MCU answered NACK; `.code` is the NACK code name, `.detail` its detail
+ +-- MotionFailed      a HOME/MOVE_TO ended other than REACHED (stopped, e-stop, stall, watchdog)
 """
 
 from __future__ import annotations
@@ -51,3 +52,14 @@ class CommandFailed(ProtocolError):
         self.code = code
         self.detail = detail
         super().__init__(message or f"{command} refused by the MCU: NACK {code} (detail {detail})")
+
+
+class MotionFailed(ProtocolError):
+    """A motion the host waited for did not reach its target; `.result` names how it ended."""
+
+    def __init__(self, seq: int, result: str, position_um: tuple[int, int, int] | None):
+        self.seq = seq
+        self.result = result
+        self.position_um = position_um
+        where = f" at {position_um} um" if position_um is not None else ""
+        super().__init__(f"motion seq {seq} ended {result}{where}, not at its target")

@@ -84,7 +84,7 @@ def test_random_bytes(data):
     check_random_bytes(data)
 
 
-@FAST
+@settings(max_examples=250, deadline=None)
 @given(messages(), st.lists(MUTATION, min_size=1, max_size=4), messages())
 def test_mutated_frames(msg, mutations, trailer):
     check_mutated_frame(msg, mutations, trailer)

@@ -1,0 +1,257 @@
+"""Host link against the emulator over a real pty (os.openpty + pyserial), on the accelerated clock."""
+
+import os
+import threading
+import time
+from collections import Counter
+
+import pytest
+
+from firmware_protocol import codec
+from firmware_protocol.emulator import Emulator, EmulatorOptions, LineFaults
+from firmware_protocol.errors import (
+    CommandFailed, HandshakeError, LinkError, LinkTimeout, McuResetDetected, MotionFailed,
+)
+from firmware_protocol.kinematics import move_duration_s
+from firmware_protocol.link import open_link
+from firmware_protocol.mcu import McuConfig
+
+SCALE = 20.0  # mechanics 20x faster than real time; protocol timers stay real
+
+
+def _open_fds():
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.fixture
+def no_leaks():
+    threads, fds = threading.active_count(), _open_fds()
+    yield
+    deadline = time.monotonic() + 2
+    while (threading.active_count() > threads or _open_fds() > fds) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert threading.active_count() == threads, [t.name for t in threading.enumerate()]
+    assert _open_fds() == fds
+
+
+@pytest.fixture
+def link(no_leaks):
+    with open_link("emu", emulator_options=EmulatorOptions(time_scale=SCALE)) as lk:
+        yield lk
+
+
+def homed(lk):
+    lk.home()
+    lk.wait_motion_done(timeout_s=5)
+    return lk
+
+
+def drain(lk):
+    out = []
+    while (event := lk.next_event(0.0)) is not None:
+        out.append(event)
+    return out
+
+
+def test_handshake_over_a_real_pty(link):
+    assert link.emulator.tty_path.startswith("/dev/pts/")
+    info = link.mcu_info
+    assert info.proto_version == (codec.PROTO_MAJOR, codec.PROTO_MINOR)
+    assert info.envelope_um == ((0, 2_400_000), (0, 3_200_000), (0, 2_200_000))
+    status = link.get_status()
+    assert status.state == "IDLE" and not status.homed and status.faults == ()
+    assert link.emulator.log_entries("exec")[0].name == "HELLO"
+
+
+def test_version_mismatch_refused(no_leaks):
+    opts = EmulatorOptions(config=McuConfig(proto_version=(2, 0)))
+    with pytest.raises(HandshakeError, match="MCU speaks protocol major version 2, this host speaks 1"):
+        open_link("emu", emulator_options=opts)
+
+
+def test_home_over_pty(link):
+    homed(link)
+    status = link.get_status()
+    assert status.homed and status.position_um == (0, 0, 2_200_000) and status.motion_result == "REACHED"
+
+
+def test_move_done_arrives_at_the_right_time(link):
+    homed(link)
+    drain(link)
+    t_start = time.monotonic()
+    seq = link.move_to(1_000_000, 0, 2_200_000, speed_um_s=500_000)
+    result = link.wait_motion_done(timeout_s=5)
+    t_host = time.monotonic() - t_start
+    expected_s = move_duration_s(1_000_000, 500_000, 2_000_000)  # 2.25 s of machine time
+    assert result.ok and result.seq == seq and result.position_um == (1_000_000, 0, 2_200_000)
+    log = link.emulator.log_entries()
+    t_exec = next(e.t_wall_s for e in log if e.kind == "exec" and e.seq == seq)
+    t_done = next(e.t_wall_s for e in log if e.kind == "event" and e.name == "MOTION_DONE"
+                  and e.values["motion_seq"] == seq)
+    assert (t_done - t_exec) * SCALE == pytest.approx(expected_s, abs=0.1)  # within 5 ms of wall time
+    assert expected_s / SCALE * 0.95 <= t_host <= expected_s / SCALE + 0.05
+    assert [e.kind for e in drain(link)] == ["MOTION_DONE"]
+
+
+def test_move_outside_envelope_is_nacked(link):
+    homed(link)
+    with pytest.raises(CommandFailed) as failed:
+        link.move_to(1_000_000, 3_300_000, 1_000_000, speed_um_s=100_000)
+    assert failed.value.code == "ENVELOPE" and failed.value.detail == 1
+    assert link.stats.nacks == 1
+    assert not link.emulator.log_entries("exec")[-1].name == "MOVE_TO"
+
+
+def test_estop_latches_then_reset_and_rehome(link):
+    homed(link)
+    link.suction(True)
+    link.move_to(2_000_000, 1_000_000, 1_000_000, speed_um_s=1_000_000)
+    time.sleep(0.03)
+    link.estop()
+    with pytest.raises(MotionFailed, match="ESTOP"):
+        link.wait_motion_done(timeout_s=2)
+    status = link.get_status()
+    assert status.state == "ESTOP" and "ESTOP" in status.faults and status.suction_on and not status.homed
+    with pytest.raises(CommandFailed, match="ESTOP_LATCHED"):
+        link.move_to(0, 0, 0, speed_um_s=100_000)
+    link.reset()
+    assert link.get_status().state == "IDLE"
+    homed(link)
+    link.move_to(100_000, 100_000, 1_000_000, speed_um_s=500_000)
+    assert link.wait_motion_done(timeout_s=5).ok
+
+
+def test_watchdog_trips_when_the_heartbeat_stops(link):
+    homed(link)
+    link.suction(True)
+    drain(link)
+    link.move_to(2_000_000, 2_000_000, 500_000, speed_um_s=100_000)  # ~29 s machine time, 1.5 s wall
+    link.set_heartbeat(False)
+    with pytest.raises(MotionFailed, match="WATCHDOG"):
+        link.wait_motion_done(timeout_s=3)
+    kinds = [e.kind for e in drain(link)]
+    assert "FAULT" in kinds and "MOTION_DONE" in kinds
+    link.set_heartbeat(True)
+    status = link.get_status()
+    assert "WATCHDOG" in status.faults and status.state == "FAULT"
+    assert status.suction_on, "the watchdog keeps suction: a held carton is not dropped"
+    assert status.position_um != (2_000_000, 2_000_000, 500_000)
+    link.reset()
+    assert link.get_status().faults == ()
+
+
+def test_retransmit_is_deduplicated_by_the_mcu(link):
+    homed(link)
+    link.emulator.set_reply_delay(0.15)  # longer than the 100 ms ACK timeout: the host must retransmit
+    link.move_to(300_000, 0, 2_200_000, speed_um_s=500_000)
+    link.emulator.set_reply_delay(0.0)
+    assert link.wait_motion_done(timeout_s=5).ok
+    moves = [e for e in link.emulator.log_entries() if e.name == "MOVE_TO"]
+    assert [e.kind for e in moves][:2] == ["exec", "dup"] and sum(e.kind == "exec" for e in moves) == 1
+    assert link.stats.retransmits >= 1
+    time.sleep(0.3)
+    assert link.stats.stale_replies >= 1  # the late answer to the retransmit, recognised and ignored
+
+
+def test_reset_mid_move_is_detected_and_reported(link):
+    homed(link)
+    drain(link)
+    link.emulator.reset_mid_move(0.5)
+    link.move_to(2_000_000, 0, 2_200_000, speed_um_s=1_000_000)
+    with pytest.raises(McuResetDetected):
+        link.wait_motion_done(timeout_s=3)
+    assert link.reset_count == 1
+    kinds = [e.kind for e in drain(link)]
+    assert "BOOT" in kinds and "RESET" in kinds
+    with pytest.raises(CommandFailed, match="NOT_HOMED"):  # the link re-handshakes by itself, homing is gone
+        link.move_to(0, 0, 2_000_000, speed_um_s=100_000)
+    assert link.mcu_info.reset_cause == "EXTERNAL"
+    homed(link)
+    assert link.reset_count == 1
+
+
+def test_stalled_axis_faults_the_motion(link):
+    homed(link)
+    link.emulator.stall_axis("z")
+    link.move_to(0, 0, 1_000_000, speed_um_s=500_000)
+    with pytest.raises(MotionFailed, match="FAULT"):
+        link.wait_motion_done(timeout_s=3)
+    assert "STALL_Z" in link.get_status().faults
+    with pytest.raises(CommandFailed, match="CANNOT_CLEAR"):
+        link.reset()
+    link.emulator.stall_axis("z", stalled=False)
+    link.reset()
+
+
+def test_reboot_command_and_link_lost(link):
+    info = link.reboot()
+    assert info.reset_cause == "COMMAND" and link.reset_count == 1
+    link.emulator.mute(True)
+    time.sleep(codec.HOST_LINK_LOST_S + 0.3)
+    link.emulator.mute(False)
+    time.sleep(0.3)
+    kinds = [e.kind for e in drain(link)]
+    assert "LINK_LOST" in kinds and "LINK_RESTORED" in kinds and link.stats.link_lost == 1
+
+
+def test_failing_callback_is_counted_not_fatal(no_leaks):
+    def explode(event):
+        raise RuntimeError("callback bug")
+
+    with open_link("emu", emulator_options=EmulatorOptions(time_scale=SCALE), on_event=explode) as lk:
+        homed(lk)
+        assert lk.stats.callback_errors >= 1
+        assert lk.get_status().homed
+
+
+def test_open_by_tty_path_and_bad_urls(no_leaks):
+    with Emulator(EmulatorOptions(time_scale=SCALE)) as emu:
+        with open_link(emu.tty_path) as lk:
+            assert lk.get_status().state == "IDLE"
+        with open_link(f"serial://{emu.tty_path}?baud=115200") as lk:
+            assert lk.port.baudrate == 115200
+    with pytest.raises(LinkError, match="baud must be an integer"):
+        open_link("serial:///dev/ttyACM0?baud=fast")
+    with pytest.raises(LinkError, match="cannot open serial link '/dev/does-not-exist'"):
+        open_link("/dev/does-not-exist")
+    with pytest.raises(LinkError, match="unknown emu URL option"):
+        open_link("emu?speed=3")
+
+
+def test_noisy_line_200_commands_none_twice_none_lost(no_leaks):
+    """1% of bytes dropped or flipped each way: every command ends ACKed or raised, none runs twice."""
+    noise = LineFaults(drop_rate=0.005, flip_rate=0.005)
+    opts = EmulatorOptions(time_scale=200.0, rx_faults=noise, tx_faults=noise, seed=11)
+    with open_link("emu", emulator_options=opts, ack_timeout_s=0.03, max_tries=8) as lk:
+        lk.home()
+        lk.wait_motion_done(timeout_s=10)
+        outcomes = []  # (seq or None, name, fields, outcome)
+        for i in range(200):
+            name, fields = [("MOVE_TO", dict(x_um=10_000 + 1_000 * i, y_um=5_000 * (i % 7), z_um=1_500_000,
+                                              speed_um_s=1_000_000)),
+                            ("SUCTION", dict(on=i % 2)), ("GET_STATUS", {}), ("STOP", {})][i % 4]
+            try:
+                reply = lk.send(name, **fields)
+                outcomes.append((reply.seq, name, fields, "ok"))
+                if name == "MOVE_TO":
+                    lk.wait_motion_done(timeout_s=5)
+            except (LinkTimeout, CommandFailed) as exc:
+                outcomes.append((None, name, fields, type(exc).__name__))
+        stats = lk.stats
+        log = lk.emulator.log_entries()
+        counters = lk.emulator.counters()
+    assert len(outcomes) == 200  # every command ended one way or the other; nothing vanished
+    executed = [e for e in log if e.kind == "exec" and e.name != "HELLO"]
+    per_seq = Counter(e.seq for e in executed)
+    assert max(per_seq.values()) == 1, "a command ran twice"
+    by_seq = {e.seq: e for e in executed}
+    for seq, name, fields, outcome in outcomes:
+        if outcome == "ok" and name != "GET_STATUS":
+            assert by_seq[seq].name == name and by_seq[seq].values == fields
+    moves = [e.values["x_um"] for e in executed if e.name == "MOVE_TO"]
+    assert len(moves) == len(set(moves))
+    assert counters["rx_noise"]["dropped"] + counters["rx_noise"]["flipped"] > 0
+    assert stats.retransmits > 0 and stats.crc_errors + stats.cobs_errors > 0 and stats.dropped_bytes > 0
+    assert counters["duplicates"] > 0, "no retransmit reached the MCU twice: the dedupe path was not exercised"
+    ok = sum(1 for o in outcomes if o[3] == "ok")
+    assert ok >= 190, Counter(o[3] for o in outcomes)
