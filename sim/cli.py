@@ -1,0 +1,189 @@
+"""The synthetic cold-store warehouse: training data, preview sheets, single scenes and a speed benchmark.
+
+Scenes are stacked cartons on pallets or in rack bays, 0.8-3 m in front of a ZED 2i-like stereo rig,
+with hard negatives (crates, sacks, wrapped goods, loose labels, film, rack steel) and cold-store
+conditions (frost haze, low light, glare, condensation, motion blur, sensor noise). Everything is
+deterministic from the seed.
+
+examples:
+  coldpick sim dataset --out data/sim --train 2000 --val 200 --seed 1 --workers 2
+  coldpick sim dataset --out data/sim640 --train 4000 --val 400 --width 640    # faster, 640x360
+  coldpick sim preview --out docs/sim_preview.png
+  coldpick sim render --seed 7 --out /tmp/scene7 --conditions harsh           # left/right PNG, depth, truth
+  coldpick sim bench --frames 60                                              # stereo pairs per second
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sim.errors import SimError
+
+log = logging.getLogger("coldpick.sim")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="sim_command", metavar="<sim command>")
+
+    p = sub.add_parser("dataset", help="write a YOLO-format training set (images/, labels/, data.yaml)",
+                       description=_doc("sim.dataset"), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, type=Path, help="output folder (new, empty, or an earlier sim dataset)")
+    p.add_argument("--train", type=int, required=True, metavar="N", help="number of training images")
+    p.add_argument("--val", type=int, required=True, metavar="M", help="number of validation images")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
+    p.add_argument("--width", type=int, default=1280, help="image width, 16:9 (default 1280 = the ZED 2i's HD)")
+    p.add_argument("--format", choices=("jpg", "png"), default="jpg", help="image format (default jpg, quality 92)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1); output is identical")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(_run=_dataset)
+
+    p = sub.add_parser("preview", help="write a contact sheet of rendered scenes with their truth drawn",
+                       description=_doc("sim.preview"), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, type=Path, help="PNG to write, e.g. docs/sim_preview.png")
+    p.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
+    p.add_argument("--tiles", type=int, default=9, help="annotated frames below the stereo row (default 9)")
+    p.set_defaults(_run=_preview)
+
+    p = sub.add_parser("render", help="render one scene: left/right PNG, depth (.npy, metres) and truth JSON",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, type=Path, help="folder to write into")
+    p.add_argument("--seed", type=int, default=0, help="scene seed")
+    p.add_argument("--conditions", default="random",
+                   help="ideal, clear, cold, harsh, or random (sampled from the seed; default)")
+    p.set_defaults(_run=_render)
+
+    p = sub.add_parser("bench", help="measure rendering speed: fresh scenes and the live (cached) stream",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--frames", type=int, default=60, help="live frames to time (default 60)")
+    p.add_argument("--scenes", type=int, default=5, help="fresh scenes to time (default 5)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    p.set_defaults(_run=_bench)
+
+
+def main(args: argparse.Namespace) -> int:
+    run = getattr(args, "_run", None)
+    if run is None:
+        raise SimError("name a sim command: dataset, preview, render or bench (see coldpick sim --help)")
+    return run(args)
+
+
+def _doc(module: str) -> str:
+    import importlib
+
+    return (importlib.import_module(module).__doc__ or "").strip()
+
+
+def _dataset(args) -> int:
+    from sim.dataset import DatasetSpec, write_dataset
+
+    if args.workers < 1:
+        raise SimError(f"--workers must be at least 1, got {args.workers}")
+    spec = DatasetSpec(args.out, args.train, args.val, args.seed, args.width, args.format)
+    manifest = write_dataset(spec, workers=args.workers, progress=not args.no_progress)
+    s = manifest["splits"]
+    print(f"wrote {s['train']['images']} train + {s['val']['images']} val images to {args.out} "
+          f"({s['train']['labels'] + s['val']['labels']} carton labels, "
+          f"{s['train']['ignored'] + s['val']['ignored']} mostly-hidden cartons left unlabelled) "
+          f"in {manifest['render_s']:.1f} s; data.yaml: {Path(args.out) / 'data.yaml'}")
+    return 0
+
+
+def _preview(args) -> int:
+    import cv2
+
+    from sim.preview import contact_sheet
+    from sim.rig import StereoRig
+
+    if args.tiles < 1:
+        raise SimError(f"--tiles must be at least 1, got {args.tiles}")
+    sheet = contact_sheet(StereoRig.zed2i(), seed=args.seed, tiles=args.tiles)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(args.out), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9]):
+        raise SimError(f"could not write {args.out}")
+    print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]})")
+    return 0
+
+
+def _conditions(name: str):
+    from sim.effects import Conditions
+
+    return None if name == "random" else Conditions.preset(name)
+
+
+def _render(args) -> int:
+    import cv2
+
+    from sim.rig import StereoRig
+    from sim.stereo import synthesize
+
+    rig = StereoRig.zed2i()
+    sample = synthesize(rig, args.seed, conditions=_conditions(args.conditions))
+    args.out.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(args.out / "left.png"), sample.left)
+    cv2.imwrite(str(args.out / "right.png"), sample.right)
+    np.save(args.out / "depth_left_m.npy", sample.render.left.depth_m)
+    np.save(args.out / "depth_right_m.npy", sample.render.right.depth_m)
+    from dataclasses import asdict
+
+    truth = {
+        "seed": args.seed,
+        "rig": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in rig.true_calibration().items()},
+        "conditions": asdict(sample.conditions),
+        "cartons": [t.as_dict() for t in sample.truth],
+    }
+    (args.out / "truth.json").write_text(json.dumps(truth, indent=1))
+    labelled = sum(not t.left.ignore for t in sample.truth)
+    print(f"wrote {args.out}/left.png, right.png, depth_*_m.npy, truth.json: {labelled} labelled cartons "
+          f"of {len(sample.truth)}")
+    return 0
+
+
+def _bench(args) -> int:
+    from sim.live import LiveStack
+    from sim.rig import StereoRig
+    from sim.stereo import synthesize
+
+    rig = StereoRig.zed2i()
+    synthesize(rig, args.seed + 10_000)  # warm caches (noise tiles, fonts) outside the timing
+    t0 = time.monotonic()
+    for i in range(args.scenes):
+        synthesize(rig, args.seed + i)
+    fresh_s = (time.monotonic() - t0) / max(1, args.scenes)
+    t0 = time.monotonic()
+    stack = LiveStack(seed=args.seed)
+    first_s = time.monotonic() - t0
+    t0 = time.monotonic()
+    for _ in range(args.frames):
+        stack.frame()
+    live_s = (time.monotonic() - t0) / max(1, args.frames)
+    carton = next((t.carton_id for t in stack.truth().cartons if not t.left.ignore), None)
+    pick_s = float("nan")
+    if carton is not None:
+        t0 = time.monotonic()
+        stack.remove(carton)
+        stack.frame()
+        pick_s = time.monotonic() - t0
+    figures = {
+        "image_size": list(rig.image_size),
+        "fresh_scene_stereo_s": round(fresh_s, 4),
+        "fresh_scene_pairs_per_s": round(1.0 / fresh_s, 2),
+        "live_first_frame_s": round(first_s, 4),
+        "live_frame_s": round(live_s, 5),
+        "live_pairs_per_s": round(1.0 / live_s, 1),
+        "live_after_pick_frame_s": round(pick_s, 4),
+        "scenes": args.scenes,
+        "frames": args.frames,
+    }
+    print(f"fresh scene, both eyes, random conditions: {fresh_s * 1000:.0f} ms/pair ({1 / fresh_s:.2f} pairs/s)")
+    print(f"live stream (cached clean render, new noise each frame): {live_s * 1000:.1f} ms/pair "
+          f"({1 / live_s:.1f} pairs/s); first frame {first_s * 1000:.0f} ms; frame after a pick {pick_s * 1000:.0f} ms")
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2))
+    return 0
