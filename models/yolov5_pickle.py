@@ -15,11 +15,12 @@ The mapping (documented in docs/model_variants.md as well):
 | models.common.{Conv, DWConv, Bottleneck, C3, SPPF, SPP, Focus, Concat, GhostConv, GhostBottleneck, C3Ghost} | stand-ins |
 | torch.nn.modules.{Sequential, ModuleList, Conv2d, BatchNorm2d, SiLU, Identity, MaxPool2d, Upsample} | the torch classes (never run) |
 | torch._utils._rebuild_tensor_v2, _rebuild_parameter; torch *Storage types | torch's tensor rebuilders |
-| collections.OrderedDict; numpy scalar/dtype/ndarray reconstructors; pathlib paths | themselves (plain data) |
+| collections.OrderedDict; set, frozenset; _codecs.encode; numpy scalar/dtype/ndarray reconstructors; pathlib paths | themselves (plain data) |
 """
 
 from __future__ import annotations
 
+import codecs
 import collections
 import pathlib
 import pickle
@@ -80,6 +81,8 @@ CLASS_MAPPING: dict[tuple[str, str], object] = {
     ("torch._utils", "_rebuild_parameter"): torch._utils._rebuild_parameter,
     ("torch", "Size"): torch.Size,
     ("collections", "OrderedDict"): collections.OrderedDict,
+    ("_codecs", "encode"): codecs.encode,
+    **{(mod, cls.__name__): cls for mod in ("builtins", "__builtin__") for cls in (set, frozenset)},  # Module sets  # protocol 2 spells bytes (numpy scalars) as encode(str, "latin1")
     ("pathlib", "PosixPath"): pathlib.PosixPath,
     ("pathlib", "Path"): pathlib.Path,
     **_numpy_globals(),
