@@ -1,0 +1,91 @@
+"""The letterbox stage: resize keeping the aspect ratio, pad to the model's input, and remember how to undo it.
+
+    padded, lb = letterbox(left_rect, (416, 416), color=(114, 114, 114))
+    blob = to_blob(padded)                      # (1, 3, H, W) float32 RGB in 0..1, what the ONNX model takes
+    xyxy_px = lb.boxes_to_source(xyxy_input)    # boxes from model-input pixels back to left_rect pixels
+
+Same geometry as yolov5's `letterbox` (centred padding, `round(dw -/+ 0.1)` split), but the record keeps the
+per-axis scale that the integer resize actually applied, so the inverse is exact rather than approximate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Letterbox:
+    """What letterbox() did: source (H, W), scale per axis, pad (left, top) in input pixels, output (H, W)."""
+
+    src_shape_hw: tuple[int, int]
+    shape_hw: tuple[int, int]
+    gain_xy: tuple[float, float]  # input px per source px, along x and along y
+    pad_xy: tuple[int, int]  # left and top border in input px
+
+    @property
+    def gain(self) -> float:
+        """The nominal (yolov5) ratio: input px per source px."""
+        return min(self.gain_xy)
+
+    def boxes_to_source(self, xyxy: np.ndarray, clip: bool = True) -> np.ndarray:
+        """(M, >=4) boxes x1, y1, x2, y2 in input px -> a float32 copy in source px (extra columns kept)."""
+        out = np.array(xyxy, dtype=np.float32, copy=True).reshape(-1, np.shape(xyxy)[-1])
+        out[:, [0, 2]] = (out[:, [0, 2]] - self.pad_xy[0]) / self.gain_xy[0]
+        out[:, [1, 3]] = (out[:, [1, 3]] - self.pad_xy[1]) / self.gain_xy[1]
+        if clip:
+            h, w = self.src_shape_hw
+            out[:, [0, 2]] = out[:, [0, 2]].clip(0, w)
+            out[:, [1, 3]] = out[:, [1, 3]].clip(0, h)
+        return out
+
+    def boxes_to_input(self, xyxy: np.ndarray) -> np.ndarray:
+        """The forward map: (M, >=4) source px boxes -> input px (for drawing or for labels)."""
+        out = np.array(xyxy, dtype=np.float32, copy=True).reshape(-1, np.shape(xyxy)[-1])
+        out[:, [0, 2]] = out[:, [0, 2]] * self.gain_xy[0] + self.pad_xy[0]
+        out[:, [1, 3]] = out[:, [1, 3]] * self.gain_xy[1] + self.pad_xy[1]
+        return out
+
+
+def letterbox(
+    img_bgr: np.ndarray,
+    new_shape_hw: tuple[int, int] | int,
+    color: tuple[int, int, int] = (114, 114, 114),
+    stride: int = 32,
+    auto: bool = False,
+    scaleup: bool = True,
+) -> tuple[np.ndarray, Letterbox]:
+    """HxWx3 uint8 -> (padded image, Letterbox). auto=True pads only to a multiple of `stride` (dynamic models)."""
+    if img_bgr.ndim != 3 or img_bgr.shape[2] != 3:
+        raise ValueError(f"letterbox expects an HxWx3 image, got shape {img_bgr.shape}")
+    if isinstance(new_shape_hw, int):
+        new_shape_hw = (new_shape_hw, new_shape_hw)
+    h0, w0 = img_bgr.shape[:2]
+    r = min(new_shape_hw[0] / h0, new_shape_hw[1] / w0)
+    if not scaleup:
+        r = min(r, 1.0)
+    new_w, new_h = int(round(w0 * r)), int(round(h0 * r))
+    dw, dh = new_shape_hw[1] - new_w, new_shape_hw[0] - new_h
+    if auto:
+        dw, dh = dw % stride, dh % stride
+    dw, dh = dw / 2, dh / 2
+    resized = img_bgr if (w0, h0) == (new_w, new_h) else cv2.resize(img_bgr, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
+    top, bottom = int(round(dh - 0.1)), int(round(dh + 0.1))
+    left, right = int(round(dw - 0.1)), int(round(dw + 0.1))
+    padded = cv2.copyMakeBorder(resized, top, bottom, left, right, cv2.BORDER_CONSTANT, value=tuple(int(c) for c in color))
+    record = Letterbox((h0, w0), padded.shape[:2], (new_w / w0, new_h / h0), (left, top))
+    return padded, record
+
+
+def to_blob(img_bgr: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """HxWx3 uint8 BGR -> (1, 3, H, W) float32 RGB in 0..1, written into `out` when given (no allocation)."""
+    h, w = img_bgr.shape[:2]
+    if out is None:
+        out = np.empty((1, 3, h, w), dtype=np.float32)
+    elif out.shape != (1, 3, h, w) or out.dtype != np.float32:
+        raise ValueError(f"blob buffer is {out.shape} {out.dtype}, need (1, 3, {h}, {w}) float32")
+    chw_rgb = img_bgr.transpose(2, 0, 1)[::-1]  # (3, H, W) view, channels reversed BGR -> RGB
+    np.multiply(chw_rgb, np.float32(1 / 255), out=out[0], dtype=np.float32)
+    return out

@@ -1,0 +1,113 @@
+"""Detector and ModelMeta on real ONNX files exported here (coldpick metadata and yolov5's bare form)."""
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from edge_runtime.detector import OUTPUT_LAYOUT, Detector, ModelMeta
+from edge_runtime.letterbox import letterbox, to_blob
+from edge_runtime.model_files import ModelFileError, default_model_path, shipped_model_path
+from edge_runtime.nms import non_max_suppression
+from export.onnx_export import export_onnx
+from models.checkpoint import save_checkpoint
+from models.yolo import build_model
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    root = tmp_path_factory.mktemp("det")
+    torch.manual_seed(0)
+    weights = save_checkpoint(root / "w.pt", build_model("all", "n"), imgsz=128, data="unit-test")
+    return {
+        "rich": export_onnx(weights, root / "rich.onnx", imgsz=(128, 160)).out,
+        "bare": export_onnx(weights, root / "bare.onnx", imgsz=(128, 128), bare=True).out,
+        "weights": weights,
+        "root": root,
+    }
+
+
+def _frame(h=360, w=640, seed=0):
+    return np.random.default_rng(seed).integers(0, 255, (h, w, 3), dtype=np.uint8)
+
+
+def test_meta_reads_everything_the_exporter_wrote(exported):
+    meta = ModelMeta.from_onnx(exported["rich"])
+    assert (meta.variant, meta.scale, meta.names, meta.imgsz_hw) == ("all", "n", ("carton",), (128, 160))
+    assert meta.stride == 32 and meta.letterbox_color == (114, 114, 114) and meta.output_layout == OUTPUT_LAYOUT
+    assert meta.dataset == "unit-test" and len(meta.source_sha256) == 64 and meta.coldpick_version
+    assert meta.precision == "fp32" and not meta.bare and not meta.dynamic
+    assert float(meta.extra["parity_max_box_px"]) <= 0.01
+
+
+def test_bare_yolov5_file_falls_back_to_yolov5_defaults(exported):
+    props = {p.key: p.value for p in onnx.load(str(exported["bare"])).metadata_props}
+    assert props == {"stride": "32", "names": "{0: 'carton'}"}  # what yolov5's export writes
+    meta = ModelMeta.from_onnx(exported["bare"])
+    assert meta.bare and meta.imgsz_hw == (128, 128) and meta.letterbox_color == (114, 114, 114)
+    assert meta.names == ("carton",) and meta.variant == "unknown"
+    dets, _ = Detector(exported["bare"], threads=1).detect(_frame(), conf_thres=1e-4)
+    assert dets.ndim == 2 and dets.shape[1] == 6
+
+
+def test_detect_equals_the_pipeline_by_hand_in_source_pixels(exported):
+    det = Detector(exported["rich"], threads=1)
+    frame = _frame()
+    dets, timing = det.detect(frame, conf_thres=1e-3, iou_thres=0.45, max_det=1000)
+    padded, lb = letterbox(frame, (128, 160))
+    raw = det.session.run(None, {"images": to_blob(padded)})[0]
+    want = lb.boxes_to_source(non_max_suppression(raw, 1e-3, 0.45, max_det=1000)[0])
+    assert len(dets) > 0
+    np.testing.assert_allclose(dets, want, atol=1e-4)
+    assert (dets[:, [0, 2]] >= 0).all() and (dets[:, [0, 2]] <= 640).all()
+    assert (dets[:, [1, 3]] >= 0).all() and (dets[:, [1, 3]] <= 360).all()
+    assert min(timing.letterbox_ms, timing.infer_ms, timing.nms_ms) >= 0 and timing.candidates >= len(dets)
+    assert not timing.truncated
+
+
+def test_truncation_shows_in_the_timing_record(exported):
+    det = Detector(exported["rich"], threads=1)
+    dets, timing = det.detect(_frame(), conf_thres=1e-6, iou_thres=0.99, max_det=3)
+    assert len(dets) == 3 and timing.truncated and det.nms_stats.truncated_max_det == 1
+
+
+def test_dynamic_model_uses_640_default_when_bare_and_metadata_size_when_not(exported):
+    dyn = export_onnx(exported["weights"], exported["root"] / "dyn.onnx", imgsz=128, dynamic=True).out
+    meta = ModelMeta.from_onnx(dyn)
+    assert meta.dynamic and meta.imgsz_hw == (128, 128)
+    dets, _ = Detector(dyn, threads=1).detect(_frame(), conf_thres=1e-4)
+    assert dets.shape[1] == 6
+
+
+def test_missing_and_wrong_files_are_one_line_errors(tmp_path):
+    with pytest.raises(ModelFileError, match="no such model file"):
+        Detector(tmp_path / "none.onnx")
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"this is not a protobuf" * 10)
+    with pytest.raises(ModelFileError, match="cannot load it as a model"):
+        Detector(junk)
+
+
+def test_metadata_that_contradicts_the_graph_is_refused(exported, tmp_path):
+    proto = onnx.load(str(exported["rich"]))
+    for p in proto.metadata_props:
+        if p.key == "names":
+            p.value = "{0: 'carton', 1: 'pallet'}"
+    bad = tmp_path / "bad.onnx"
+    onnx.save(proto, str(bad))
+    with pytest.raises(ModelFileError, match="6 values per box but metadata names 2 classes"):
+        ModelMeta.from_onnx(bad)
+    for p in proto.metadata_props:
+        if p.key == "names":
+            p.value = "__import__('os').system('true')"
+    onnx.save(proto, str(bad))
+    with pytest.raises(ModelFileError, match="not a list or dict literal"):
+        ModelMeta.from_onnx(bad)
+
+
+def test_default_model_path_says_how_to_get_one():
+    if shipped_model_path().is_file():
+        assert default_model_path() == shipped_model_path()
+    else:
+        with pytest.raises(ModelFileError, match="coldpick export"):
+            default_model_path()
