@@ -28,6 +28,7 @@ import numpy as np
 
 from edge_runtime.config import PlannerConfig, WorkspaceConfig
 from edge_runtime.errors import ColdpickError
+from firmware_protocol.errors import LinkTimeout, MotionFailed
 
 log = logging.getLogger("coldpick.plan")
 
@@ -38,10 +39,6 @@ class EnvelopeError(ColdpickError):
 
 class StopRequested(Exception):
     """SIGINT/SIGTERM (or the operator) asked the loop to stop; motion has been stopped."""
-
-
-class MotionFailed(Exception):
-    """A motion ended without reaching its target (stopped, faulted, timed out)."""
 
 
 @dataclass(frozen=True)
@@ -118,3 +115,155 @@ def choose_target(
         confidence=float(confidence[best]),
     )
     return choice
+
+
+@dataclass
+class PickOutcome:
+    """What one pick attempt sequence did: ok, why not, how many grasps, and how long it took."""
+
+    ok: bool
+    reason: str
+    grasps: int
+    cycle_s: float
+    steps_s: dict[str, float] = field(default_factory=dict)
+
+
+def to_um(xyz_world_m: Any) -> tuple[int, int, int]:
+    """World metres (3,) -> the wire's int32 micrometres."""
+    return tuple(int(round(float(v) * 1e6)) for v in xyz_world_m)
+
+
+class Picker:
+    """Runs the grasp sequence over a HostLink; the only place in the loop that sends motion."""
+
+    POLL_S = 0.05  # how often a wait looks at the stop flag and the vacuum
+
+    def __init__(self, link: Any, planner: PlannerConfig, workspace: WorkspaceConfig,
+                 stop: threading.Event | None = None, tick: Any = None):
+        self.link, self.planner, self.workspace = link, planner, workspace
+        self.stop = stop or threading.Event()
+        self.tick = tick or (lambda: None)  # called while waiting, so a watchdog sees progress
+        self.holding = False
+
+    def tool_world_m(self) -> np.ndarray:
+        """Where the tool is now (3,) world metres, from the MCU's status."""
+        return np.asarray(self.link.get_status().position_um, dtype=np.float64) / 1e6
+
+    def home(self) -> None:
+        """Home all axes and wait for it."""
+        self._check_stop()
+        self._wait_motion(self.link.home(), "home")
+
+    def move(self, xyz_world_m: Any, speed_m_s: float, what: str) -> None:
+        """Move the tool in a straight line; refused (never sent) when the point is outside the envelope."""
+        if not self.workspace.contains(xyz_world_m):
+            ws = self.workspace
+            raise EnvelopeError(
+                f"{what}: {np.round(np.asarray(xyz_world_m, dtype=float), 4).tolist()} m is outside the envelope "
+                f"x {list(ws.x_m)} y {list(ws.y_m)} z {list(ws.z_m)}; not sent"
+            )
+        self._check_stop()
+        x_um, y_um, z_um = to_um(xyz_world_m)
+        self._wait_motion(self.link.move_to(x_um, y_um, z_um, int(round(speed_m_s * 1e6))), what)
+
+    def pick(self, target: Target) -> PickOutcome:
+        """The whole sequence for one carton: grasp (with retries), carry, release."""
+        t0 = time.monotonic()
+        steps: dict[str, float] = {}
+        p = self.planner
+        tool = self.tool_world_m()
+
+        def step(name: str, fn: Any, *args: Any) -> Any:
+            ts = time.monotonic()
+            result = fn(*args)
+            steps[name] = steps.get(name, 0.0) + time.monotonic() - ts
+            return result
+
+        travel_y = target.travel_y_m
+        log.info("travel to the carton at %s m (tool at %s m)", np.round(target.face_world_m, 3).tolist(),
+                 np.round(tool, 3).tolist())
+        if tool[1] > travel_y:  # back out of the stack's way before moving sideways
+            step("retract", self.move, (tool[0], travel_y, tool[2]), p.travel_speed_m_s, "back off to travel plane")
+        step("move_above", self.move, (target.face_world_m[0], travel_y, target.face_world_m[2]),
+             p.travel_speed_m_s, "travel to the carton")
+        if target.standoff_world_m[1] > travel_y:
+            step("move_above", self.move, target.standoff_world_m, p.travel_speed_m_s, "standoff")
+        grasps = 0
+        while not self.holding:
+            grasps += 1
+            step("approach", self.move, target.contact_world_m, p.approach_speed_m_s, "approach the face")
+            step("suction", self.link.suction, True)
+            sealed = step("vacuum", self._wait_vacuum, True, p.vacuum_timeout_s)
+            if sealed:
+                self.holding = True
+                log.info("carton held (grasp %d); retracting", grasps)
+                break
+            log.warning("grasp %d/%d: no vacuum seal on the face at %s", grasps, p.attempts,
+                        np.round(target.face_world_m, 3).tolist())
+            step("suction", self.link.suction, False)
+            step("retract", self.move, target.standoff_world_m, p.approach_speed_m_s, "back off after no seal")
+            if grasps >= p.attempts:
+                return PickOutcome(False, "no vacuum seal", grasps, time.monotonic() - t0, steps)
+        step("retract", self.move, target.standoff_world_m, p.approach_speed_m_s, "retract with the carton")
+        step("retract", self.move, (target.face_world_m[0], travel_y, target.face_world_m[2]),
+             p.travel_speed_m_s, "retract to travel plane")
+        place = np.asarray(p.place_world_m)
+        step("move_place", self.move, place, p.travel_speed_m_s, "carry to the place position")
+        if not self._vacuum_now():
+            self.holding = False
+            self.link.suction(False)
+            return PickOutcome(False, "carton lost in transit", grasps, time.monotonic() - t0, steps)
+        step("release", self.link.suction, False)
+        released = step("release", self._wait_vacuum, False, p.vacuum_timeout_s)
+        self.holding = False
+        if not released:
+            log.warning("vacuum did not fall within %.1f s of venting", p.vacuum_timeout_s)
+        return PickOutcome(True, "ok", grasps, time.monotonic() - t0, steps)
+
+    def safe_stop(self, settle_s: float = 3.0) -> None:
+        """Stop the motors and wait for them to come to rest; suction is left as it is (a held carton stays held)."""
+        self.link.stop()
+        try:
+            self.link.wait_motion_done(timeout_s=settle_s, check=False)
+        except LinkTimeout:
+            log.error("gantry still moving %.1f s after STOP", settle_s)
+
+    def _check_stop(self) -> None:
+        if self.stop.is_set():
+            raise StopRequested("stop requested")
+
+    def _wait_motion(self, seq: int, what: str) -> None:
+        """Wait for motion `seq` in short slices, so a stop request is seen within POLL_S."""
+        deadline = time.monotonic() + self.planner.motion_timeout_s
+        while True:
+            if self.stop.is_set():
+                self.safe_stop()
+                raise StopRequested(f"stop requested during: {what}")
+            try:
+                self.link.wait_motion_done(timeout_s=self.POLL_S, seq=seq)
+                return
+            except LinkTimeout:
+                if time.monotonic() > deadline:
+                    self.safe_stop()
+                    raise MotionFailed(seq, f"UNFINISHED after {self.planner.motion_timeout_s:.0f} s ({what}); "
+                                            f"stopped", (0, 0, 0)) from None
+            except MotionFailed as exc:
+                raise MotionFailed(exc.seq, f"{exc.result} during: {what}", exc.position_um) from None
+            finally:
+                self.tick()
+
+    def _vacuum_now(self) -> bool:
+        return self.link.get_status().vacuum_kpa >= self.planner.vacuum_min_kpa
+
+    def _wait_vacuum(self, want: bool, timeout_s: float) -> bool:
+        """Poll the vacuum sensor until it reads held (want=True) or vented (want=False)."""
+        deadline = time.monotonic() + timeout_s
+        threshold_kpa = self.planner.vacuum_min_kpa * (1.0 if want else 0.5)
+        while True:
+            if (self.link.get_status().vacuum_kpa >= threshold_kpa) == want:
+                return True
+            if time.monotonic() > deadline:
+                return False
+            self._check_stop()
+            self.tick()
+            time.sleep(self.POLL_S / 2)

@@ -1,10 +1,15 @@
-"""Target choice: top row first, nearest the tool, low confidence and envelope and skip list respected."""
+"""Target choice (top row, nearest tool, confidence, envelope, skip list) and the grasp sequence on the emulator."""
+
+import threading
+import time
 
 import numpy as np
 import pytest
 
 from edge_runtime.config import load_config
-from edge_runtime.plan import choose_target
+from edge_runtime.plan import EnvelopeError, Picker, StopRequested, choose_target
+from firmware_protocol.emulator import EmulatorOptions
+from firmware_protocol.link import open_link
 
 CONFIG = load_config()
 PLANNER, WORKSPACE = CONFIG.planner, CONFIG.workspace
@@ -72,3 +77,111 @@ def test_sequence_points_follow_the_shared_convention():
     np.testing.assert_allclose(t.contact_world_m, [1.0, 1.5 + PLANNER.press_m, 1.0])
     # the travel plane clears the nearest face seen (y = 1.1), not only the target's
     assert t.travel_y_m == pytest.approx(1.1 - PLANNER.standoff_m)
+
+
+# ---- the grasp sequence over a real link to the firmware emulator on a pty ----------------------------
+
+FACE = np.array([1.0, 1.5, 1.2])
+
+
+def face_probe(face=FACE, name="carton-1"):
+    """A carton face as the emulator's surface probe: the cup seals within 3 cm of its plane, on the face."""
+    def probe(xyz_world_m):
+        x, y, z = xyz_world_m
+        on_face = abs(x - face[0]) < 0.15 and abs(z - face[2]) < 0.15
+        return name if on_face and face[1] - 0.005 <= y <= face[1] + 0.03 else None
+    return probe
+
+
+@pytest.fixture
+def emu_link():
+    links = []
+
+    def make(probe=None, time_scale=25.0):
+        grips, releases = [], []
+        options = EmulatorOptions(time_scale=time_scale, surface_probe=probe,
+                                  on_grip=lambda c, xyz: grips.append((c, xyz)),
+                                  on_release=lambda c, xyz: releases.append((c, xyz)))
+        link = open_link("emu", emulator_options=options)
+        links.append(link)
+        return link, grips, releases
+    yield make
+    for link in links:
+        link.close()
+
+
+def moves_sent(link):
+    return [np.array([e.values["x_um"], e.values["y_um"], e.values["z_um"]]) / 1e6
+            for e in link.emulator.log_entries("exec") if e.name == "MOVE_TO"]
+
+
+def target_for(face, picker):
+    return choose(np.array([face]), tool=picker.tool_world_m()).target
+
+
+def test_full_pick_sequence_grips_carries_and_releases(emu_link):
+    link, grips, releases = emu_link(face_probe())
+    picker = Picker(link, PLANNER, WORKSPACE)
+    picker.home()
+    outcome = picker.pick(target_for(FACE, picker))
+    assert outcome.ok and outcome.reason == "ok" and outcome.grasps == 1
+    assert [c for c, _ in grips] == ["carton-1"] and [c for c, _ in releases] == ["carton-1"]
+    assert not picker.holding
+    moves = moves_sent(link)
+    # standoff in front of the face, then the contact point, then back out, then the place position
+    assert any(np.allclose(m, FACE - [0, PLANNER.standoff_m, 0], atol=1e-6) for m in moves)
+    assert any(np.allclose(m, FACE + [0, PLANNER.press_m, 0], atol=1e-6) for m in moves)
+    np.testing.assert_allclose(moves[-1], PLANNER.place_world_m, atol=1e-6)
+    assert all(WORKSPACE.contains(m) for m in moves)
+    # it gripped at the face and released at the place position
+    np.testing.assert_allclose(grips[0][1], FACE + [0, PLANNER.press_m, 0], atol=2e-3)
+    np.testing.assert_allclose(releases[0][1], PLANNER.place_world_m, atol=2e-3)
+    assert set(outcome.steps_s) >= {"move_above", "approach", "vacuum", "retract", "move_place", "release"}
+
+
+def test_no_seal_is_retried_then_given_up(emu_link):
+    link, grips, _ = emu_link(probe=None)  # the cup seals on nothing
+    picker = Picker(link, PLANNER, WORKSPACE)
+    picker.home()
+    outcome = picker.pick(target_for(FACE, picker))
+    assert not outcome.ok and outcome.reason == "no vacuum seal"
+    assert outcome.grasps == PLANNER.attempts
+    assert not grips and not picker.holding
+    suction = [e.values["on"] for e in link.emulator.log_entries("exec") if e.name == "SUCTION"]
+    assert suction == [1, 0] * PLANNER.attempts  # vented after each failed grasp
+    assert not link.get_status().suction_on
+
+
+def test_a_move_outside_the_envelope_is_never_sent(emu_link):
+    link, _, _ = emu_link()
+    picker = Picker(link, PLANNER, WORKSPACE)
+    picker.home()
+    before = len(moves_sent(link))
+    for bad in ([2.5, 1.0, 1.0], [1.0, -0.01, 1.0], [1.0, 1.0, 2.3]):
+        with pytest.raises(EnvelopeError, match="outside the envelope"):
+            picker.move(bad, 0.5, "test")
+    assert len(moves_sent(link)) == before
+
+
+def test_stop_request_mid_move_stops_the_motors_and_keeps_a_held_carton(emu_link):
+    link, grips, _ = emu_link(face_probe(), time_scale=5.0)
+    stop = threading.Event()
+    picker = Picker(link, PLANNER, WORKSPACE, stop=stop)
+    picker.home()
+    target = target_for(FACE, picker)
+
+    def stop_when_carrying():
+        deadline = time.monotonic() + 20
+        while not grips and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.15)  # on the way back out with the carton
+        stop.set()
+
+    threading.Thread(target=stop_when_carrying, daemon=True).start()
+    with pytest.raises(StopRequested):
+        picker.pick(target)
+    assert picker.holding
+    time.sleep(0.2)
+    status = link.get_status()
+    assert not status.moving and status.suction_on and status.vacuum_ok
+    assert any(e.name == "STOP" for e in link.emulator.log_entries("exec"))

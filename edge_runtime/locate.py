@@ -1,0 +1,386 @@
+"""The locate stage: each detection's carton-face centre in camera and gantry coordinates, with a confidence.
+
+Input: the rectified pair and the detections `dets (M, 6)` = xyxy_px (left rectified), conf, cls.
+Output `Located`, one row per detection: `xyz_cam_m (M, 3)` (left RAW camera frame, OpenCV axes, the frame
+T_world_cam is defined on), `xyz_world_m (M, 3)`, `confidence (M,)` in [0, 1], `ok (M,)`, and why not.
+
+Per-box matching (method "box", the default). A carton's front face is a plane, so its disparity is one
+number plus a small tilt. For each box:
+  1. Template: the face's inner part (inner_frac of the box, away from the gap behind its edges).
+  2. Coarse search: normalized cross-correlation (cv2.matchTemplate) of the template along the same rows
+     of the right image, over the disparities the working depth range allows, on a pyramid level that
+     keeps the template near `coarse_area_px` pixels.
+  3. Distinctiveness: the best peak against the best OTHER local peak. Rows of identical cartons repeat,
+     and a repeat of equal score means we cannot tell which carton matched: that is rejected, not guessed.
+  4. Sub-pixel: Gauss-Newton on a plane disparity d(x, y) = d0 + a*x + b*y at full resolution, with
+     per-iteration normalization (gain/offset between eyes) and Huber weights (glare, occluders). d0 is the
+     disparity at the box centre, so a tilted face still gives its centre's depth.
+  5. Confidence = final NCC x distinctiveness. Below `min_confidence`, ok is False.
+Plain faces (no print, no label in the inner part) have too little texture there: the template then grows
+to the whole box plus a margin, so the carton's own outline, tape and edges drive the match; if that is
+still weak, the detection is rejected with reason "low-texture".
+
+Dense disparity (method "sgbm") runs cv2.StereoSGBM on a downscaled pair and takes the median valid
+disparity inside each box: kept for comparison, `coldpick calib locate-bench` measures both.
+
+    locator = Locator(calibration)
+    located = locator.locate(left_rect, right_rect, dets)     # located.xyz_world_m[located.ok]
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from calib.calibfile import Calibration
+
+METHODS = ("box", "sgbm")
+_NO_PLANE = (np.nan, np.nan, np.nan)
+# Reasons a detection has no location (ok False); "ok" otherwise.
+REASONS = ("ok", "low-texture", "ambiguous", "low-confidence", "out-of-range", "too-small", "outside-image")
+
+
+@dataclass(frozen=True)
+class Located:
+    """Per-detection results (M rows) and the stage's cost."""
+
+    xyz_cam_m: np.ndarray  # (M, 3) left raw camera frame, metres; NaN where not ok
+    xyz_world_m: np.ndarray  # (M, 3) gantry frame, metres; NaN where not ok
+    confidence: np.ndarray  # (M,) 0..1
+    ok: np.ndarray  # (M,) bool
+    disparity_px: np.ndarray  # (M,) at the box centre, rectified px; NaN where not ok
+    reason: tuple[str, ...]  # (M,) one of REASONS
+    t_ms: float  # wall time of the whole call, milliseconds
+    method: str
+
+    def __len__(self) -> int:
+        return len(self.ok)
+
+
+class Locator:
+    """Stereo localization of detections; build once per calibration, call per frame."""
+
+    def __init__(self, calibration: Calibration, method: str = "box", *, z_range_m: tuple[float, float] = (0.5, 4.0),
+                 inner_frac: float = 0.7, outline_frac: float = 0.08, min_confidence: float = 0.5,
+                 coarse_area_px: int = 3000, sgbm_scale: float = 0.5):
+        if method not in METHODS:
+            raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
+        if not 0 < z_range_m[0] < z_range_m[1]:
+            raise ValueError(f"z_range_m must be 0 < near < far, got {z_range_m}")
+        self.calibration = calibration
+        self.method = method
+        self.inner_frac = inner_frac
+        self.min_confidence = min_confidence
+        self.coarse_area_px = coarse_area_px
+        self.outline_frac = outline_frac
+        self.sgbm_scale = sgbm_scale
+        Q = calibration.rect.Q
+        self._Q = Q
+        self._R_cam_rect = calibration.rect_to_cam
+        self._T_world_cam = calibration.T_world_cam
+        # Q maps (u, v, d, 1) to homogeneous XYZW: Z = Q[2,3] / (Q[3,2] d + Q[3,3]); invert for the d range.
+        self.d_min_px = max(1.0, self.disparity_at(z_range_m[1]))
+        self.d_max_px = self.disparity_at(z_range_m[0])
+        self._sgbm = None
+
+    def disparity_at(self, z_m: float) -> float:
+        """The rectified disparity (px) of a point at depth z_m."""
+        Q = self._Q
+        return float((Q[2, 3] / z_m - Q[3, 3]) / Q[3, 2])
+
+    # --- the stage ---------------------------------------------------------------------------------
+
+    def locate(self, left_rect: np.ndarray, right_rect: np.ndarray, dets: np.ndarray) -> Located:
+        """Face centres for dets (M, >=4) xyxy_px in the left rectified image."""
+        t0 = time.monotonic()
+        dets = np.asarray(dets, np.float64).reshape(-1, dets.shape[-1] if np.ndim(dets) == 2 else 6)
+        m = len(dets)
+        plane = np.full((m, 3), np.nan)  # d(u, v) = d0 + gu (u - uc) + gv (v - vc) around the box centre
+        conf = np.zeros(m)
+        reasons = ["ok"] * m
+        if m:
+            gl = _gray(left_rect)
+            gr = _gray(right_rect)
+            if self.method == "box":
+                pyr_l, pyr_r = _pyramid(gl), _pyramid(gr)
+                for i in range(m):
+                    plane[i], conf[i], reasons[i] = self._match_box(pyr_l, pyr_r, dets[i, :4])
+            else:
+                dmap = self._dense(gl, gr)
+                for i in range(m):
+                    plane[i], conf[i], reasons[i] = self._box_from_dense(dmap, dets[i, :4])
+        for i in range(m):
+            if reasons[i] == "ok" and conf[i] < self.min_confidence:
+                reasons[i] = "low-confidence"
+        ok = np.array([r == "ok" for r in reasons], dtype=bool)
+        plane[~ok] = np.nan
+        xyz_cam = self.face_centre(dets[:, :4], plane) if m else np.zeros((0, 3))
+        xyz_world = xyz_cam @ self._T_world_cam[:3, :3].T + self._T_world_cam[:3, 3]
+        return Located(xyz_cam, xyz_world, conf, ok, plane[:, 0].copy(), tuple(reasons),
+                       (time.monotonic() - t0) * 1e3, self.method)
+
+    def face_centre(self, xyxy_px: np.ndarray, plane: np.ndarray) -> np.ndarray:
+        """3D face centres (M, 3) m (left raw camera frame) from boxes (M, 4) and disparity planes (M, 3).
+
+        The box centre is not the face centre's image when the face is turned: the near side looks bigger.
+        The face's vertical edges project onto the box's left and right sides, so X and Z are the mean of
+        the face plane's points on the rays through the middles of those sides; the box's top and bottom
+        on its NEAR side are face corners, so Y is the mean of those two. Exact for a face turned about the
+        vertical axis (a carton yawed on the pallet); for a face square to the camera it is the box centre.
+        """
+        x0, y0, x1, y1 = (xyxy_px[:, k] for k in range(4))
+        uc, vc = (x0 + x1) / 2, (y0 + y1) / 2
+        d0, gu, gv = plane[:, 0], plane[:, 1], plane[:, 2]
+
+        def point(u, v):  # the face plane's point on the ray through rectified pixel (u, v)
+            return self.to_rect(np.column_stack([u, v]), d0 + gu * (u - uc) + gv * (v - vc))
+
+        xz = (point(x0, vc) + point(x1, vc)) / 2
+        near_u = np.where(gu >= 0, x1, x0)  # disparity grows toward the nearer side
+        y = (point(near_u, y0)[:, 1] + point(near_u, y1)[:, 1]) / 2
+        centre_rect = np.column_stack([xz[:, 0], y, xz[:, 2]])
+        return centre_rect @ self._R_cam_rect.T
+
+    def to_cam(self, uv_rect_px: np.ndarray, disparity_px: np.ndarray) -> np.ndarray:
+        """Rectified pixels (N, 2) and disparities (N,) -> left raw camera frame points (N, 3) m."""
+        return self.to_rect(uv_rect_px, disparity_px) @ self._R_cam_rect.T
+
+    def to_rect(self, uv_rect_px: np.ndarray, disparity_px: np.ndarray) -> np.ndarray:
+        """Rectified pixels (N, 2) and disparities (N,) -> left RECTIFIED frame points (N, 3) m, through Q."""
+        uv = np.asarray(uv_rect_px, np.float64).reshape(-1, 2)
+        d = np.asarray(disparity_px, np.float64).reshape(-1)
+        hom = np.column_stack([uv, d, np.ones(len(d))]) @ self._Q.T  # (N, 4)
+        return hom[:, :3] / hom[:, 3:4]
+
+    # --- per-box matching --------------------------------------------------------------------------
+
+    def _match_box(self, pyr_l, pyr_r, xyxy) -> tuple[tuple[float, float, float], float, str]:
+        """(plane, confidence, reason) for one box: the face's inner part first, then its outline."""
+        h, w = pyr_l[0].shape
+        x0, y0, x1, y1 = xyxy
+        if not (np.all(np.isfinite(xyxy)) and x1 > x0 and y1 > y0):
+            return _NO_PLANE, 0.0, "too-small"
+        cx, cy, bw, bh = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
+        if cx < 0 or cx >= w or cy < 0 or cy >= h:
+            return _NO_PLANE, 0.0, "outside-image"
+        inner = _clip_box((cx - self.inner_frac * bw / 2, cy - self.inner_frac * bh / 2,
+                           cx + self.inner_frac * bw / 2, cy + self.inner_frac * bh / 2), w, h)
+        if inner is None:
+            return _NO_PLANE, 0.0, "too-small"
+        best = self._match_region(pyr_l, pyr_r, inner, (cx, cy))
+        if best[1] < self.min_confidence:
+            # A plain face has nothing to match inside: let the carton's outline, tape and edges carry it.
+            grown = _clip_box((x0 - self.outline_frac * bw, y0 - self.outline_frac * bh,
+                               x1 + self.outline_frac * bw, y1 + self.outline_frac * bh), w, h)
+            if grown is not None:
+                outline = self._match_region(pyr_l, pyr_r, grown, (cx, cy))
+                if outline[1] > best[1]:
+                    best = outline
+        return best
+
+    def _match_region(self, pyr_l, pyr_r, region, centre_px) -> tuple[tuple[float, float, float], float, str]:
+        """Coarse NCC search, full-resolution peak, then the plane fit, for one template region."""
+        coarse = self._coarse(pyr_l, pyr_r, region)
+        if coarse is None:
+            return _NO_PLANE, 0.0, "out-of-range"
+        d_coarse, ncc_coarse, distinct = coarse
+        if ncc_coarse < 0.3:
+            return _NO_PLANE, 0.0, "low-texture"
+        if distinct <= 0.0:
+            return _NO_PLANE, 0.0, "ambiguous"
+        d_int = _ncc_peak(pyr_l[0], pyr_r[0], region, d_coarse, self.coarse_radius(region))
+        if d_int is None:
+            return _NO_PLANE, 0.0, "out-of-range"
+        refined = _refine_plane(pyr_l[0], pyr_r[0], region, centre_px, d_int)
+        if refined is None:
+            return _NO_PLANE, 0.0, "low-confidence"
+        d_centre, gu, gv, ncc = refined
+        if not self.d_min_px - 1 <= d_centre <= self.d_max_px + 1:
+            return _NO_PLANE, 0.0, "out-of-range"
+        confidence = float(np.clip(ncc, 0, 1) * distinct)
+        return (d_centre, gu, gv), confidence, ("ok" if distinct >= 0.5 else "ambiguous")
+
+    def _level(self, box) -> int:
+        """Pyramid level at which the box's template has about coarse_area_px pixels."""
+        bx0, by0, bx1, by1 = box
+        area = (bx1 - bx0) * (by1 - by0)
+        return int(np.clip(np.floor(0.5 * np.log2(max(area / self.coarse_area_px, 1.0)) + 0.5), 0, 3))
+
+    def coarse_radius(self, box) -> int:
+        """Full-resolution search radius (px) around a coarse disparity found at the box's level."""
+        return 2 ** self._level(box) + 1
+
+    def _coarse(self, pyr_l, pyr_r, box) -> tuple[float, float, float] | None:
+        """Disparity (full-res px, integer at its level) of the best NCC peak, its NCC, its distinctiveness."""
+        level = min(self._level(box), len(pyr_l) - 1)
+        s = 2 ** level
+        gl, gr = pyr_l[level], pyr_r[level]
+        tx0, ty0, tx1, ty1 = (int(round(v / s)) for v in box)
+        if tx1 - tx0 < 4 or ty1 - ty0 < 4:
+            level, s, gl, gr = 0, 1, pyr_l[0], pyr_r[0]
+            tx0, ty0, tx1, ty1 = box
+        dmin = int(np.floor(self.d_min_px / s))
+        dmax = int(np.ceil(self.d_max_px / s))
+        dmax = min(dmax, tx0)  # the right image has no pixels further left
+        if dmax - dmin < 2:
+            return None
+        template = gl[ty0:ty1, tx0:tx1]
+        strip = gr[ty0:ty1, tx0 - dmax: tx1 - dmin]
+        scores = cv2.matchTemplate(strip, template, cv2.TM_CCOEFF_NORMED).ravel()  # index k -> d = dmax - k
+        k = int(np.argmax(scores))
+        c1 = float(scores[k])
+        peaks = np.nonzero((scores[1:-1] >= scores[:-2]) & (scores[1:-1] >= scores[2:]))[0] + 1
+        others = peaks[np.abs(peaks - k) > 2]
+        c2 = float(scores[others].max()) if len(others) else float(scores.min())
+        # Distinct when the runner-up is clearly lower; a repeated carton scores (nearly) the same.
+        distinct = float(np.clip((c1 - max(c2, 0.0)) / 0.15, 0.0, 1.0)) if c1 > 0 else 0.0
+        return float((dmax - k) * s), c1, distinct
+
+    # --- dense ----------------------------------------------------------------------------------
+
+    def _dense(self, gl: np.ndarray, gr: np.ndarray) -> np.ndarray:
+        """SGBM disparity (full-res px, NaN invalid) computed on a downscaled pair."""
+        s = self.sgbm_scale
+        small_l = cv2.resize(gl, None, fx=s, fy=s, interpolation=cv2.INTER_AREA).astype(np.uint8)
+        small_r = cv2.resize(gr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA).astype(np.uint8)
+        if self._sgbm is None:
+            dmin = int(np.floor(self.d_min_px * s))
+            ndisp = int(np.ceil((self.d_max_px - self.d_min_px) * s / 16.0)) * 16
+            block = 5
+            self._sgbm = cv2.StereoSGBM_create(
+                minDisparity=dmin, numDisparities=max(16, ndisp), blockSize=block,
+                P1=8 * block * block, P2=32 * block * block, uniquenessRatio=10,
+                speckleWindowSize=100, speckleRange=2, disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+            )
+        raw = self._sgbm.compute(small_l, small_r).astype(np.float32) / 16.0
+        raw[raw < self._sgbm.getMinDisparity()] = np.nan
+        return raw / s
+
+    def _box_from_dense(self, dmap: np.ndarray, xyxy) -> tuple[float, float, str]:
+        s = self.sgbm_scale
+        h, w = dmap.shape
+        x0, y0, x1, y1 = xyxy
+        cx, cy, bw, bh = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
+        inner = _clip_box(tuple(v * s for v in (cx - self.inner_frac * bw / 2, cy - self.inner_frac * bh / 2,
+                                                cx + self.inner_frac * bw / 2, cy + self.inner_frac * bh / 2)), w, h)
+        if inner is None:
+            return _NO_PLANE, 0.0, "too-small"
+        patch = dmap[inner[1]:inner[3], inner[0]:inner[2]]
+        rows, cols = np.nonzero(np.isfinite(patch))
+        if rows.size < 0.1 * patch.size or rows.size < 8:
+            return _NO_PLANE, float(rows.size / max(patch.size, 1)), "low-texture"
+        d = patch[rows, cols]
+        med = float(np.median(d))
+        inlier = np.abs(d - med) < 1.0 / s
+        # A plane through the inliers, in full-resolution pixels around the box centre.
+        u = (cols[inlier] + inner[0] + 0.5) / s - 0.5 - cx
+        v = (rows[inlier] + inner[1] + 0.5) / s - 0.5 - cy
+        A = np.column_stack([np.ones(u.size), u, v])
+        coef, *_ = np.linalg.lstsq(A, d[inlier], rcond=None)
+        confidence = float(rows.size / patch.size) * float(inlier.mean())
+        return (float(coef[0]), float(coef[1]), float(coef[2])), confidence, "ok"
+
+
+# --- helpers (image-level) ------------------------------------------------------------------------
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) BGR or (H, W) -> (H, W) float32 grey (float: remap of uint8 rounds to 1/32 px)."""
+    g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    return g.astype(np.float32)
+
+
+def _pyramid(gray: np.ndarray, levels: int = 4) -> list[np.ndarray]:
+    out = [gray]
+    for _ in range(levels - 1):
+        out.append(cv2.pyrDown(out[-1]))
+    return out
+
+
+def _clip_box(box, w: int, h: int) -> tuple[int, int, int, int] | None:
+    x0, y0, x1, y1 = box
+    x0, y0 = int(np.clip(np.floor(x0), 0, w)), int(np.clip(np.floor(y0), 0, h))
+    x1, y1 = int(np.clip(np.ceil(x1), 0, w)), int(np.clip(np.ceil(y1), 0, h))
+    if x1 - x0 < 6 or y1 - y0 < 6:
+        return None
+    return x0, y0, x1, y1
+
+
+def _ncc_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int,
+              max_area_px: int = 12000) -> float | None:
+    """Full-resolution NCC over d_guess +- radius, with a parabola through the peak (px), or None."""
+    x0, y0, x1, y1 = box
+    # The central part is plenty for the integer peak; the plane fit uses the whole region.
+    cw, ch = x1 - x0, y1 - y0
+    keep = min(1.0, float(np.sqrt(max_area_px / (cw * ch))))
+    x0, x1 = int(x0 + (1 - keep) * cw / 2), int(x1 - (1 - keep) * cw / 2)
+    y0, y1 = int(y0 + (1 - keep) * ch / 2), int(y1 - (1 - keep) * ch / 2)
+    d_hi = min(int(np.ceil(d_guess)) + radius, x0)  # the right image has no pixels left of x = 0
+    d_lo = max(0, int(np.floor(d_guess)) - radius)
+    if d_hi - d_lo < 2:
+        return None
+    scores = cv2.matchTemplate(gr[y0:y1, x0 - d_hi: x1 - d_lo], gl[y0:y1, x0:x1], cv2.TM_CCOEFF_NORMED).ravel()
+    k = int(np.argmax(scores))  # index k -> d = d_hi - k
+    offset = 0.0
+    if 0 < k < len(scores) - 1:
+        a, b, c = scores[k - 1], scores[k], scores[k + 1]
+        denom = a - 2 * b + c
+        if denom < 0:
+            offset = float(np.clip(0.5 * (a - c) / denom, -0.5, 0.5))
+    return float(d_hi - (k + offset))
+
+
+def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float, iterations: int = 6,
+                  n_px: int = 1500) -> tuple[float, float, float, float] | None:
+    """Gauss-Newton for the face's disparity plane d(u, v) = d0 + gu (u - uc) + gv (v - vc).
+
+    Uses the n_px template pixels with the strongest horizontal gradient (flat pixels carry no disparity
+    information, only noise) and the template's own gradient as the Jacobian (it equals the warped right
+    image's at convergence, and stays fixed, so each iteration is one small remap). Both sides are
+    normalized every iteration, so a gain or offset between the eyes does not bias the fit.
+    Returns (d0, gu, gv, final NCC), or None if it diverged.
+    """
+    x0, y0, x1, y1 = box
+    cx, cy = centre_px
+    tmpl = gl[y0:y1, x0:x1]
+    tx = cv2.Sobel(tmpl, cv2.CV_32F, 1, 0, ksize=3) / 8.0  # d/dx, grey levels per px
+    flat_tx = np.abs(tx[1:-1, 1:-1]).ravel()
+    k = min(n_px, flat_tx.size)
+    idx = np.argpartition(flat_tx, flat_tx.size - k)[flat_tx.size - k:]
+    rows, cols = np.divmod(idx, tx.shape[1] - 2)
+    rows, cols = rows + 1, cols + 1
+    xs = (cols + x0).astype(np.float32)
+    ys = (rows + y0).astype(np.float32).reshape(1, -1)
+    t = tmpl[rows, cols].astype(np.float64)
+    t_mu, t_sd = t.mean(), t.std() + 1e-6
+    t = (t - t_mu) / t_sd
+    jx = -tx[rows, cols].astype(np.float64) / t_sd  # d/dd of the normalized I(x - d) at convergence
+    du = (xs - cx) / max(x1 - x0, 1)
+    dv = (ys.ravel() - cy) / max(y1 - y0, 1)
+    J = jx[:, None] * np.column_stack([np.ones(k), du, dv])  # (k, 3)
+    p = np.array([d_init, 0.0, 0.0])
+    ncc = -1.0
+    for _ in range(iterations):
+        map_x = (xs - (p[0] + p[1] * du + p[2] * dv)).astype(np.float32).reshape(1, -1)
+        if map_x.min() < 0:
+            return None
+        warped = cv2.remap(gr, map_x, ys, cv2.INTER_LINEAR).ravel().astype(np.float64)
+        wn = (warped - warped.mean()) / (warped.std() + 1e-6)
+        r = wn - t
+        ncc = 1.0 - 0.5 * float(np.mean(r * r))  # = NCC of the two normalized samples
+        scale = 1.2533 * np.mean(np.abs(r)) + 1e-6  # sigma from the mean absolute residual
+        wts = np.minimum(1.0, 1.5 * scale / (np.abs(r) + 1e-12))  # Huber: glare and occluders weigh less
+        JW = J * wts[:, None]
+        try:
+            delta = -np.linalg.solve(JW.T @ J + 1e-6 * np.eye(3), JW.T @ r)
+        except np.linalg.LinAlgError:
+            return None
+        delta[0] = np.clip(delta[0], -1.0, 1.0)
+        p += delta
+        if abs(delta[0]) < 5e-3:
+            break
+    if abs(p[0] - d_init) > 3.0:
+        return None
+    return float(p[0]), float(p[1] / max(x1 - x0, 1)), float(p[2] / max(y1 - y0, 1)), ncc

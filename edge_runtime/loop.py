@@ -1,0 +1,452 @@
+"""The closed loop: newest stereo frame -> rectify -> detect -> locate -> plan -> pick over the link.
+
+One frame at a time, in one thread. Each stage is timed per frame, and the loop counts what degrades:
+frames dropped (superseded in the camera buffer, too old, or not arriving), failed locates, link faults
+and MCU resets. The end-to-end latency of a frame is its age when its result is used: from capture to the
+moment the planner has chosen (or declined) a target.
+
+Faults and what the loop does:
+  - no frame in time (camera unplugged): counted; the capture reopens it with backoff; the loop waits.
+  - MCU reset mid-cycle (the link raises McuResetDetected): counted; the loop re-homes and goes on.
+    A carton that was held is counted as a failed pick (the reset vented the cup).
+  - a motion that fails or a command the MCU refuses: that pick fails, the loop goes on.
+  - stop requested (SIGINT/SIGTERM): the motors are stopped, suction is kept if a carton is held, the
+    loop returns; the caller closes the link.
+
+    loop = EdgeLoop(config, capture, link, perception)
+    report = loop.run(picks=10, on_pick=print)
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from edge_runtime.capture import Capture, FrameTimeout, SourceEnded, StereoFrame
+from edge_runtime.config import Config
+from edge_runtime.plan import EnvelopeError, PickOutcome, Picker, StopRequested, Target, choose_target
+from firmware_protocol.errors import CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed
+
+log = logging.getLogger("coldpick.loop")
+
+# A located face within this of a true face centre is that carton (for the error against truth).
+TRUTH_MATCH_RADIUS_M = 0.15
+STAGES = ("capture", "rectify", "letterbox", "infer", "nms", "locate", "plan")
+
+
+@dataclass
+class Seen:
+    """What one frame showed: detections (M, 6) in left-rectified px and their located faces."""
+
+    dets: np.ndarray
+    xyz_world_m: np.ndarray  # (M, 3)
+    confidence: np.ndarray  # (M,)
+    ok: np.ndarray  # (M,) bool
+    stage_ms: dict[str, float]
+    left_rect: np.ndarray | None = None  # (H, W, 3) the image the boxes are in, for the console
+    truncated: bool = False  # NMS hit max_nms or max_det on this frame
+
+
+class Perception:
+    """rectify -> detect -> locate for one stereo frame, timing each stage."""
+
+    def __init__(self, rectifier: Any, detector: Any, locator: Any, model_cfg: Any):
+        self.rectifier, self.detector, self.locator, self.model_cfg = rectifier, detector, locator, model_cfg
+
+    def __call__(self, frame: StereoFrame) -> Seen:
+        """Run the stages on one frame."""
+        stage_ms: dict[str, float] = {}
+        t = time.monotonic()
+        left_rect, right_rect = self.rectifier.rectify(frame.left, frame.right)
+        stage_ms["rectify"] = (time.monotonic() - t) * 1e3
+        m = self.model_cfg
+        dets, timing = self.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
+                                            max_det=m.max_det)
+        for name in ("letterbox", "infer", "nms"):
+            stage_ms[name] = float(_timing(timing, name))
+        t = time.monotonic()
+        located = self.locator.locate(left_rect, right_rect, dets)
+        stage_ms["locate"] = (time.monotonic() - t) * 1e3
+        return Seen(np.asarray(dets).reshape(-1, 6), np.asarray(located.xyz_world_m).reshape(-1, 3),
+                    np.asarray(located.confidence).reshape(-1), np.asarray(located.ok, dtype=bool).reshape(-1),
+                    stage_ms, left_rect, bool(getattr(timing, "truncated", False)))
+
+
+def _timing(timing: Any, name: str) -> float:
+    """A stage's milliseconds from the detector's timing record (a dict or an object with *_ms)."""
+    if isinstance(timing, dict):
+        return timing.get(f"{name}_ms", timing.get(name, 0.0))
+    return getattr(timing, f"{name}_ms", getattr(timing, name, 0.0))
+
+
+@dataclass
+class PickRecord:
+    """One pick as the run reports it."""
+
+    n: int
+    carton: str
+    xyz_world_m: list[float]
+    error_mm: float | None
+    outcome: PickOutcome
+    frame_age_ms: float
+
+
+@dataclass
+class Counters:
+    """Everything the loop counts; all of it is in the summary."""
+
+    frames: int = 0
+    frame_timeouts: int = 0
+    detections: int = 0
+    nms_truncated_frames: int = 0
+    failed_locates: int = 0
+    low_confidence: int = 0
+    outside_envelope: int = 0
+    empty_frames: int = 0
+    picks_ok: int = 0
+    picks_failed: int = 0
+    grasp_retries: int = 0
+    skipped_cartons: int = 0
+    link_faults: int = 0
+    mcu_resets: int = 0
+    rehomes: int = 0
+
+
+@dataclass
+class RunReport:
+    """The loop's result: counters, per-stage and end-to-end latencies, errors against truth, picks."""
+
+    counters: Counters = field(default_factory=Counters)
+    stage_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
+    e2e_ms: list[float] = field(default_factory=list)
+    loc_error_mm: list[float] = field(default_factory=list)
+    pick_error_mm: list[float] = field(default_factory=list)
+    cycle_s: list[float] = field(default_factory=list)
+    picks: list[PickRecord] = field(default_factory=list)
+    stop_reason: str = ""
+    wall_s: float = 0.0
+    capture: dict[str, Any] = field(default_factory=dict)
+    link: dict[str, Any] = field(default_factory=dict)
+    final_status: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON summary (`coldpick run --json` prints this as its last line)."""
+        c = self.counters
+        cap = self.capture
+        dropped = cap.get("superseded", 0) + cap.get("stale", 0) + c.frame_timeouts
+        return {
+            "picks_ok": c.picks_ok,
+            "picks_failed": c.picks_failed,
+            "loc_error_mm": _stats(self.loc_error_mm, (95,)),
+            "pick_error_mm": _stats(self.pick_error_mm, (95,)),
+            "stage_ms": {s: _stats(v, (50, 95)) for s, v in self.stage_ms.items()},
+            "e2e_ms": _stats(self.e2e_ms, (50, 95, 99)),
+            "cycle_s": _stats(self.cycle_s, (50, 95)),
+            "dropped_frames": dropped,
+            "frames": c.frames,
+            "counters": dict(c.__dict__),
+            "capture": cap,
+            "link": self.link,
+            "final_status": self.final_status,
+            "stop_reason": self.stop_reason,
+            "wall_s": round(self.wall_s, 3),
+        }
+
+
+def _stats(values: list[float], percentiles: tuple[int, ...]) -> dict[str, float | int | None]:
+    out: dict[str, float | int | None] = {"n": len(values)}
+    arr = np.asarray(values, dtype=np.float64)
+    out["mean"] = round(float(arr.mean()), 3) if len(arr) else None
+    for p in percentiles:
+        out[f"p{p}"] = round(float(np.percentile(arr, p)), 3) if len(arr) else None
+    return out
+
+
+def truth_faces(truth: Any) -> tuple[list[str], np.ndarray]:
+    """Carton ids and true face centres (K, 3) world m from a frame's sim truth; empty when unknown."""
+    if truth is None:
+        return [], np.zeros((0, 3))
+    cartons = list(getattr(truth, "cartons", truth))
+    ids = [f"c{c.carton_id}" for c in cartons]
+    return ids, np.array([c.face_centre_world_m for c in cartons], dtype=np.float64).reshape(-1, 3)
+
+
+def match_truth(xyz_world_m: np.ndarray, ids: list[str], faces_world_m: np.ndarray) -> tuple[list[str | None], np.ndarray]:
+    """For each located face, the nearest true carton within TRUTH_MATCH_RADIUS_M and the error in mm."""
+    names: list[str | None] = []
+    err_mm = np.full(len(xyz_world_m), np.nan)
+    for i, p in enumerate(xyz_world_m):
+        if not len(faces_world_m) or not np.isfinite(p).all():
+            names.append(None)
+            continue
+        d = np.linalg.norm(faces_world_m - p, axis=1)
+        j = int(np.argmin(d))
+        if d[j] <= TRUTH_MATCH_RADIUS_M:
+            names.append(ids[j])
+            err_mm[i] = d[j] * 1e3
+        else:
+            names.append(None)
+    return names, err_mm
+
+
+class EdgeLoop:
+    """Frame in, carton out: the single-threaded edge loop over a Capture, a HostLink and the stages."""
+
+    def __init__(self, config: Config, capture: Capture, link: Any, perception: Callable[[StereoFrame], Seen],
+                 stop: threading.Event | None = None, notifier: Any = None):
+        self.config, self.capture, self.link, self.perceive = config, capture, link, perception
+        self.stop = stop or threading.Event()
+        self.notifier = notifier
+        self.picker = Picker(link, config.planner, config.workspace, self.stop, tick=self._tick)
+        self.bridge: Any = None  # console.bridge.ConsoleBridge, when the console is on
+        self.control: Any = None  # console.operator.OperatorControl: mode, system switch, manual commands
+        self.report = RunReport()
+        self.skipped_world_m: list[np.ndarray] = []
+        self._ready_sent = False
+        self._last_status = 0.0
+
+    def run(self, frames: int | None = None, picks: int | None = None,
+            on_pick: Callable[[PickRecord], None] | None = None) -> RunReport:
+        """Loop until `frames` frames or `picks` pick attempts (None: until stopped or the source ends)."""
+        t_start = time.monotonic()
+        bounded = frames is not None or picks is not None
+        c = self.report.counters
+        try:
+            self._home()
+            while True:
+                if self.stop.is_set():
+                    raise StopRequested("stop requested")
+                if frames is not None and c.frames >= frames:
+                    self.report.stop_reason = f"{frames} frames done"
+                    break
+                if picks is not None and c.picks_ok + c.picks_failed >= picks:
+                    self.report.stop_reason = f"{picks} pick attempts done"
+                    break
+                limit = self.config.planner.empty_frames_to_stop
+                if bounded and limit and c.empty_frames >= limit:
+                    self.report.stop_reason = f"nothing to pick in {limit} frames in a row"
+                    break
+                record = self._step()
+                if record is not None and on_pick is not None:
+                    on_pick(record)
+        except StopRequested as exc:
+            self.report.stop_reason = f"stopped: {exc}"
+            log.warning("stop requested: motors stopped%s", ", suction kept (a carton is held)"
+                        if self.picker.holding else "")
+            self._safe_stop()
+        except SourceEnded as exc:
+            self.report.stop_reason = f"source ended: {exc}"
+        finally:
+            self.report.wall_s = time.monotonic() - t_start
+            self.report.capture = self.capture.stats.as_dict()
+            self.report.link = _link_stats(self.link)
+            self.report.final_status = self._final_status()
+        return self.report
+
+    def _step(self) -> PickRecord | None:
+        """One frame: perceive, choose, and pick if there is a target."""
+        c, r = self.report.counters, self.report
+        t_wait = time.monotonic()
+        try:
+            frame = self.capture.next_frame(timeout_s=self.config.source.read_timeout_s)
+        except FrameTimeout as exc:
+            c.frame_timeouts += 1
+            log.warning("no frame: %s", exc)
+            self._tick()
+            return None
+        capture_ms = (time.monotonic() - t_wait) * 1e3
+        seen = self.perceive(frame)
+        if self.bridge is not None:
+            self.bridge.dispatch(self.control.handle)  # operator commands, through the same checked moves
+        auto = self.control is None or self.control.auto_enabled
+        t_plan = time.monotonic()
+        tool = self._tool_world_m()
+        choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok, tool, self.config.planner,
+                               self.config.workspace, self.skipped_world_m)
+        if not auto:
+            choice.target = None
+        now = time.monotonic()
+        seen.stage_ms["plan"] = (now - t_plan) * 1e3
+        seen.stage_ms["capture"] = capture_ms
+        age_ms = (now - frame.t_capture) * 1e3
+        c.frames += 1
+        c.detections += len(seen.dets)
+        if seen.truncated:
+            c.nms_truncated_frames += 1
+            log.warning("frame %d: NMS cut detections at max_det=%d", frame.seq, self.config.model.max_det)
+        c.failed_locates += int((~seen.ok).sum())
+        c.low_confidence += choice.low_confidence
+        c.outside_envelope += choice.outside_envelope
+        for name, ms in seen.stage_ms.items():
+            r.stage_ms.setdefault(name, []).append(ms)
+        r.e2e_ms.append(age_ms)
+        ids, faces = truth_faces(frame.truth)
+        names, err_mm = match_truth(seen.xyz_world_m, ids, faces)
+        r.loc_error_mm.extend(float(e) for e, ok in zip(err_mm, seen.ok) if ok and np.isfinite(e))
+        if self.config.logging.per_frame:
+            log.info("frame %d: %d dets, age %.0f ms, %s", frame.seq, len(seen.dets), age_ms,
+                     " ".join(f"{k} {v:.1f}" for k, v in seen.stage_ms.items()))
+        self._publish(frame, seen, choice.target, age_ms)
+        self._tick(first_frame=True)
+        if not auto:
+            return None
+        if choice.target is None:
+            c.empty_frames += 1
+            return None
+        c.empty_frames = 0
+        return self._pick(choice.target, names[choice.target.index], err_mm[choice.target.index], age_ms)
+
+    def _pick(self, target: Target, carton: str | None, error_mm: float, age_ms: float) -> PickRecord:
+        c, r = self.report.counters, self.report
+        t0 = time.monotonic()
+        try:
+            outcome = self.picker.pick(target)
+        except McuResetDetected as exc:
+            outcome = self._after_reset(exc, t0)
+        except (MotionFailed, CommandFailed, EnvelopeError) as exc:
+            log.warning("pick failed: %s", exc)
+            outcome = PickOutcome(False, str(exc), 0, time.monotonic() - t0)
+            self._recover_after_failure()
+        except LinkTimeout as exc:
+            c.link_faults += 1
+            log.error("link fault during pick: %s", exc)
+            outcome = PickOutcome(False, f"link: {exc}", 0, time.monotonic() - t0)
+            self._recover_after_failure()
+        if outcome.ok:
+            c.picks_ok += 1
+        else:
+            c.picks_failed += 1
+            if outcome.reason == "no vacuum seal":
+                c.skipped_cartons += 1
+                self.skipped_world_m.append(target.face_world_m)
+        c.grasp_retries += max(0, outcome.grasps - 1)
+        r.cycle_s.append(outcome.cycle_s)
+        if np.isfinite(error_mm):
+            r.pick_error_mm.append(float(error_mm))
+        record = PickRecord(
+            n=c.picks_ok + c.picks_failed,
+            carton=carton or f"det{target.index}",
+            xyz_world_m=[round(float(v), 4) for v in target.face_world_m],
+            error_mm=round(float(error_mm), 2) if np.isfinite(error_mm) else None,
+            outcome=outcome,
+            frame_age_ms=round(age_ms, 1),
+        )
+        return record
+
+    def _after_reset(self, exc: McuResetDetected, t0: float) -> PickOutcome:
+        """The MCU rebooted mid-cycle: count it, re-home, and report this pick as failed."""
+        c = self.report.counters
+        c.mcu_resets += 1
+        held = self.picker.holding
+        self.picker.holding = False
+        log.warning("MCU reset mid-cycle (%s); re-homing%s", exc, " (the held carton was vented)" if held else "")
+        self._home()
+        return PickOutcome(False, "MCU reset mid-cycle", 0, time.monotonic() - t0)
+
+    def _home(self) -> None:
+        for attempt in range(3):
+            try:
+                self.picker.home()
+                self.report.counters.rehomes += 1
+                return
+            except McuResetDetected as exc:
+                self.report.counters.mcu_resets += 1
+                log.warning("MCU reset while homing (%s); homing again", exc)
+            except LinkTimeout as exc:
+                self.report.counters.link_faults += 1
+                log.error("link fault while homing (%s); retrying", exc)
+        raise LinkError("could not home the gantry after 3 tries")
+
+    def _recover_after_failure(self) -> None:
+        """After a failed pick: vent unless a carton is held, and make sure the gantry is at rest."""
+        try:
+            self.picker.safe_stop()
+            if not self.picker.holding:
+                self.link.suction(False)
+        except McuResetDetected as exc:
+            self.report.counters.mcu_resets += 1
+            log.warning("MCU reset after a failed pick (%s); re-homing", exc)
+            self._home()
+        except LinkError as exc:
+            self.report.counters.link_faults += 1
+            log.error("link fault while recovering: %s", exc)
+
+    def _tool_world_m(self) -> np.ndarray:
+        try:
+            return self.picker.tool_world_m()
+        except McuResetDetected as exc:
+            self.report.counters.mcu_resets += 1
+            log.warning("MCU reset between picks (%s); re-homing", exc)
+            self._home()
+            return self.picker.tool_world_m()
+
+    def _safe_stop(self) -> None:
+        try:
+            self.picker.safe_stop()
+        except LinkError as exc:
+            self.report.counters.link_faults += 1
+            log.error("could not send STOP: %s", exc)
+
+    def _final_status(self) -> dict[str, Any]:
+        try:
+            s = self.link.get_status()
+        except (LinkError, OSError) as exc:
+            return {"error": str(exc)}
+        return _status_dict(s)
+
+    def _tick(self, first_frame: bool = False) -> None:
+        """Progress: ping the watchdog, send READY once, STATUS now and then."""
+        if self.notifier is None:
+            return
+        if first_frame and not self._ready_sent:
+            self.notifier.ready("picking: model loaded, link up, first frame processed")
+            self._ready_sent = True
+        self.notifier.progress()
+        now = time.monotonic()
+        if now - self._last_status >= self.config.service.status_interval_s:
+            c = self.report.counters
+            self.notifier.status(f"picks {c.picks_ok} ok {c.picks_failed} failed, frames {c.frames}")
+            self._last_status = now
+
+    def attach_console(self, bridge: Any, control: Any) -> None:
+        """Publish every frame to the console bridge and take operator commands through `control`."""
+        self.bridge, self.control = bridge, control
+
+    def _publish(self, frame: StereoFrame, seen: Seen, target: Target | None, e2e_ms: float) -> None:
+        if self.bridge is None:
+            return
+        from console.bridge import Snapshot  # the console is optional; only a loop with one on imports it
+
+        queue = [{"det": int(i), "xyz_world_m": [round(float(v), 4) for v in seen.xyz_world_m[i]],
+                  "state": "next" if target is not None and i == target.index else "seen"}
+                 for i in np.flatnonzero(seen.ok)]
+        try:
+            status = self.link.get_status()
+        except LinkError as exc:
+            status = None
+            log.warning("no MCU status for the console: %s", exc)
+        self.bridge.publish(Snapshot(
+            seq=frame.seq, t_capture=frame.t_capture, frame_bgr=seen.left_rect, dets=seen.dets,
+            xyz_world_m=seen.xyz_world_m, pick_queue=queue,
+            target=next((q for q in queue if q["state"] == "next"), None),
+            stage_ms=dict(seen.stage_ms), e2e_ms=e2e_ms, link=self.link.stats, mcu=status,
+            counters=dict(self.report.counters.__dict__), mode=self.control.mode, system_on=self.control.system_on))
+
+
+def _status_dict(s: Any) -> dict[str, Any]:
+    if isinstance(s, dict):
+        return s
+    if hasattr(s, "__dataclass_fields__"):
+        return {k: getattr(s, k) for k in s.__dataclass_fields__}
+    return {k: v for k, v in vars(s).items() if not k.startswith("_")}
+
+
+def _link_stats(link: Any) -> dict[str, Any]:
+    stats = link.stats
+    stats = stats() if callable(stats) else stats
+    return _status_dict(stats)

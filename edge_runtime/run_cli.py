@@ -1,0 +1,224 @@
+"""Run the closed picking loop: camera -> detect -> locate -> plan -> serial commands to the gantry.
+
+With no options it runs the embedded defaults: the shipped model, the synthetic cold-store stack (`sim`)
+and the firmware emulator on a fresh pty (`emu`). Each picked carton vanishes from the synthetic stack,
+so the loop really empties it. One line is printed per pick (carton, world xyz, error against the
+sim's truth, cycle time), then a summary: picks, localization error, per-stage and end-to-end latency,
+dropped frames and link statistics. SIGINT or SIGTERM stops the motion safely (motors stopped, suction
+kept if a carton is held), closes the link and exits 0.
+
+examples:
+  coldpick run --picks 10                         the demo: ten pick attempts on the synthetic stack
+  coldpick run --frames 50 --json                 50 frames; the last line is the summary as JSON
+  coldpick run --print-config > coldpick.toml     the effective config, to edit and pass with --config
+  coldpick run --config /etc/coldpick/coldpick.toml --source zed:/dev/video0 \\
+               --link 'serial:///dev/ttyACM0?baud=921600'     the real machine
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+from edge_runtime.config import Config, load_config, to_toml
+from edge_runtime.loop import STAGES, EdgeLoop, Perception, PickRecord
+
+log = logging.getLogger("coldpick.run")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `coldpick run`."""
+    parser.add_argument("--config", metavar="FILE", help="TOML config overriding the embedded defaults")
+    parser.add_argument("--source", metavar="URL", help="frame source: sim, zed:/dev/videoN, v4l2:..., video:FILE, dir:DIR")
+    parser.add_argument("--link", metavar="URL", help="MCU link: emu, serial:///dev/ttyACM0?baud=921600, a pyserial URL")
+    bound = parser.add_mutually_exclusive_group()
+    bound.add_argument("--frames", type=_positive, metavar="N", help="stop after N processed frames")
+    bound.add_argument("--picks", type=_positive, metavar="N", help="stop after N pick attempts (ok or failed)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    parser.add_argument("--print-config", action="store_true", help="print the effective config as TOML and exit")
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def main(args: argparse.Namespace) -> int:
+    """Load the config, build the stages, run the loop, print the picks and the summary."""
+    overrides = {k: v for k, v in (("source.url", args.source), ("link.url", args.link)) if v}
+    config = load_config(args.config, overrides)
+    if args.print_config:
+        sys.stdout.write(to_toml(config))
+        return 0
+    if not getattr(args, "verbose", 0):
+        logging.getLogger().setLevel(config.logging.level.upper())
+    stop = threading.Event()
+    notifier = _notifier(config)
+    previous = _install_signal_handlers(stop, notifier)
+    try:
+        with ExitStack() as stack:
+            loop = build_loop(config, stack, stop, notifier)
+            report = loop.run(frames=args.frames, picks=args.picks, on_pick=_print_pick)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        if notifier is not None:
+            notifier.close()
+    summary = report.summary()
+    print_summary(summary)
+    if args.json:
+        print(json.dumps(summary, default=_jsonable))
+    return 0
+
+
+def build_loop(config: Config, stack: ExitStack, stop: threading.Event, notifier: Any = None) -> EdgeLoop:
+    """Open the source, the model, the calibration and the link (closed by `stack`) and assemble the loop."""
+    from edge_runtime.capture import open_capture
+    from firmware_protocol.link import open_link
+
+    perception = build_perception(config)
+    capture = open_capture(config.source.url, config.source)
+    stack.callback(capture.close)
+    link = open_link(config.link.url, **_link_options(config))
+    stack.callback(link.close)
+    scene = getattr(capture.backend, "stack", None)
+    emulator = getattr(link, "emulator", None)
+    if scene is not None and emulator is not None:
+        wire_sim_to_emulator(scene, emulator)
+    loop = EdgeLoop(config, capture, link, perception, stop=stop, notifier=notifier)
+    if config.console.enabled:
+        attach_console(loop, config, stack)
+    return loop
+
+
+def attach_console(loop: EdgeLoop, config: Config, stack: ExitStack) -> None:
+    """Serve the operator console from this process; its commands run through the loop's checked moves."""
+    from console.bridge import ConsoleBridge
+    from console.operator import OperatorControl
+    from console.server import start_console
+
+    control = OperatorControl(loop.link, move=loop.picker.move, standoff_m=config.planner.standoff_m)
+    bridge = ConsoleBridge(urgent=control.urgent)
+    server = start_console(config.console, bridge)
+    stack.callback(server.close)
+    log.info("operator console at %s", server.url)
+    loop.attach_console(bridge, control)
+
+
+def build_perception(config: Config) -> Perception:
+    """The detector (ONNX Runtime), the rectifier and the locator from the model and calibration files."""
+    from calib.calibfile import load as load_calibration
+    from edge_runtime.detector import Detector
+    from edge_runtime.locate import Locator
+    from edge_runtime.model_files import default_model_path
+    from edge_runtime.rectify import Rectifier
+
+    model_path = Path(config.model.path) if config.model.path else default_model_path()
+    calib_path = Path(config.stereo.calibration) if config.stereo.calibration else default_calibration_path()
+    calibration = load_calibration(calib_path)
+    detector = Detector(model_path, threads=config.model.threads)
+    detector.warmup()
+    # The locator rejects only what it cannot measure; the planner applies planner.min_confidence itself,
+    # so low-confidence faces are counted apart from failed locates.
+    locator = Locator(calibration, method=config.stereo.method, min_confidence=0.0,
+                      z_range_m=(config.stereo.z_near_m, config.stereo.z_far_m))
+    return Perception(Rectifier(calibration), detector, locator, config.model)
+
+
+def default_calibration_path() -> Path:
+    """The synthetic rig's calibration shipped with calib/."""
+    from importlib import resources
+
+    return Path(str(resources.files("calib").joinpath("default_sim_calib.json")))
+
+
+def _link_options(config: Config) -> dict[str, Any]:
+    options: dict[str, Any] = {"ack_timeout_s": config.link.ack_timeout_s, "max_tries": config.link.max_tries}
+    if config.link.url.partition("?")[0] == "emu":
+        from firmware_protocol.emulator import EmulatorOptions
+
+        options["emulator_options"] = EmulatorOptions(time_scale=config.link.emulator_time_scale)
+    return options
+
+
+def wire_sim_to_emulator(scene: Any, emulator: Any) -> None:
+    """The emulator's vacuum builds only on a synthetic carton face, and a gripped carton leaves the stack."""
+    emulator.set_hooks(surface_probe=scene.surface_at, on_grip=lambda carton, _xyz_world_m: scene.remove(carton))
+
+
+def _notifier(config: Config) -> Any:
+    if not config.service.notify:
+        return None
+    from edge_runtime.sdnotify import Notifier
+
+    return Notifier.from_env()
+
+
+def _install_signal_handlers(stop: threading.Event, notifier: Any) -> dict[int, Any]:
+    """SIGINT and SIGTERM set the stop flag; the loop then stops the motion safely and returns."""
+    def handler(signum: int, _frame: Any) -> None:
+        if not stop.is_set():
+            log.warning("%s received: stopping safely", signal.Signals(signum).name)
+            if notifier is not None:
+                notifier.stopping()
+        stop.set()
+
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        previous[signum] = signal.signal(signum, handler)
+    return previous
+
+
+def _print_pick(record: PickRecord) -> None:
+    o = record.outcome
+    x, y, z = record.xyz_world_m
+    err = f"{record.error_mm:.1f} mm" if record.error_mm is not None else "n/a (no truth)"
+    verdict = "ok" if o.ok else f"FAILED ({o.reason})"
+    retries = f", {o.grasps} grasps" if o.grasps > 1 else ""
+    print(f"pick {record.n}: carton {record.carton} at world ({x:.3f}, {y:.3f}, {z:.3f}) m, error {err}, "
+          f"cycle {o.cycle_s:.2f} s{retries}: {verdict}", flush=True)
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    """The human-readable summary."""
+    def fmt(v: Any, unit: str = "") -> str:
+        return "n/a" if v is None else f"{v:.1f}{unit}"
+
+    c = s["counters"]
+    cap = s["capture"]
+    link = s["link"]
+    loc, pick = s["loc_error_mm"], s["pick_error_mm"]
+    lines = [
+        f"summary: {s['picks_ok']} picks ok, {s['picks_failed']} failed in {s['wall_s']:.1f} s ({s['stop_reason']})",
+        f"  localization error vs truth: mean {fmt(loc['mean'], ' mm')}, p95 {fmt(loc['p95'], ' mm')} "
+        f"over {loc['n']} located faces; picked cartons: mean {fmt(pick['mean'], ' mm')} (n={pick['n']})",
+        "  stage ms p50/p95: " + ", ".join(
+            f"{k} {fmt(v['p50'])}/{fmt(v['p95'])}" for k, v in s["stage_ms"].items() if k in STAGES),
+        f"  end-to-end ms (capture to decision): p50 {fmt(s['e2e_ms']['p50'])}, p95 {fmt(s['e2e_ms']['p95'])}, "
+        f"p99 {fmt(s['e2e_ms']['p99'])}; pick cycle s p50 {fmt(s['cycle_s']['p50'])}",
+        f"  frames: {s['frames']} processed, {s['dropped_frames']} dropped (superseded {cap.get('superseded', 0)}, "
+        f"stale {cap.get('stale', 0)}, timeouts {c['frame_timeouts']}); source read failures "
+        f"{cap.get('read_failures', 0)}, reopens {cap.get('reopens', 0)}",
+        f"  detections {c['detections']}, failed locates {c['failed_locates']}, low confidence {c['low_confidence']}, "
+        f"grasp retries {c['grasp_retries']}, skipped cartons {c['skipped_cartons']}",
+        f"  link: faults {c['link_faults']}, MCU resets {c['mcu_resets']}, " + ", ".join(
+            f"{k} {v}" for k, v in link.items() if not isinstance(v, (dict, list))),
+    ]
+    print("\n".join(lines), flush=True)
+
+
+def _jsonable(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if hasattr(value, "__dataclass_fields__"):
+        return {k: getattr(value, k) for k in value.__dataclass_fields__}
+    return str(value)
