@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from train.dataset import ImageSet
+from train.dataset import ImageSet, labels_to_px
 
 PAD_COLOR = (114, 114, 114)  # yolov5's letterbox grey; the exported model records the same colour
 
@@ -32,11 +32,9 @@ class AugmentConfig:
 
 def xywhn_to_xyxy(labels: np.ndarray, w: float, h: float, padw: float = 0, padh: float = 0) -> np.ndarray:
     """(N, 5) `cls cx cy w h` normalised -> (N, 5) `cls x1 y1 x2 y2` pixels, shifted by the pad."""
-    out = labels.copy()
-    out[:, 1] = w * (labels[:, 1] - labels[:, 3] / 2) + padw
-    out[:, 2] = h * (labels[:, 2] - labels[:, 4] / 2) + padh
-    out[:, 3] = w * (labels[:, 1] + labels[:, 3] / 2) + padw
-    out[:, 4] = h * (labels[:, 2] + labels[:, 4] / 2) + padh
+    out = labels_to_px(labels, w, h).astype(labels.dtype)
+    out[:, [1, 3]] += padw
+    out[:, [2, 4]] += padh
     return out
 
 

@@ -47,6 +47,7 @@ class TrainConfig:
     sim_val: int = 200
     sim_seed: int = 0
     sim_val_seed: int = 1000
+    cache_dir: str = "cache"  # rendered synthetic datasets, keyed by counts and seeds (gitignored)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     gains: LossGains = field(default_factory=LossGains)
 

@@ -133,6 +133,15 @@ def read_labels(path: Path, nc: int) -> np.ndarray:
     return np.array(rows, np.float32).reshape(-1, 5)
 
 
+def labels_to_px(labels_n: np.ndarray, w: int, h: int) -> np.ndarray:
+    """(N, 5) normalised `cls cx cy w h` -> (N, 5) `cls x1 y1 x2 y2` in the pixels of a w x h image."""
+    lab = np.asarray(labels_n, np.float64).reshape(-1, 5)
+    out = lab.copy()
+    out[:, 1], out[:, 3] = (lab[:, 1] - lab[:, 3] / 2) * w, (lab[:, 1] + lab[:, 3] / 2) * w
+    out[:, 2], out[:, 4] = (lab[:, 2] - lab[:, 4] / 2) * h, (lab[:, 2] + lab[:, 4] / 2) * h
+    return out
+
+
 def read_image(path: Path) -> np.ndarray:
     """BGR uint8 image, or a DataError naming the file."""
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -165,8 +174,9 @@ class ImageSet:
         h, w = img.shape[:2]
         r = self.imgsz / max(h, w)
         if r != 1:
-            interp = cv2.INTER_LINEAR if r > 1 else cv2.INTER_AREA
-            img = cv2.resize(img, (round(w * r), round(h * r)), interpolation=interp)
+            # The same resize as the runtime's letterbox (bilinear, not INTER_AREA like yolov5's loader), so
+            # training sees the pixels the edge box will: area averaging would hide sensor noise and aliasing.
+            img = cv2.resize(img, (round(w * r), round(h * r)), interpolation=cv2.INTER_LINEAR)
         return img
 
     def image(self, i: int) -> np.ndarray:

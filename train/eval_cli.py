@@ -1,0 +1,74 @@
+"""Measure a detector on a labelled dataset: precision, recall, mAP50, mAP50-95, FN/FP rates and latency.
+
+--model is a .pt checkpoint or an .onnx model. An ONNX model runs through the edge runtime's own Detector
+(its letterbox, ONNX Runtime with --threads intra-op threads, its NMS), so the figures are those of what
+ships. mAP follows COCO (101-point, IoU 0.50:0.95) over detections above conf 0.001 after NMS at IoU 0.6;
+precision, recall and the paper's FN and FP rates (both per ground-truth instance, Wei et al. Table 3) are
+taken at the operating threshold --conf. Latency is per image, letterbox + inference + NMS, after warm-up.
+DATA is a YOLO data.yaml (its val split) or `sim` (the held-out synthetic validation set).
+
+examples:
+  coldpick eval --model models/weights/coldpick-all-n-416.onnx --data sim --sim-val 300
+  coldpick eval --model runs/sim-all-n/weights/best.pt --data scd/data.yaml --json
+  coldpick eval --model x.onnx --data sim --threads 2 --out runs/eval     also writes runs/eval/pr_curve_x.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from train.cli import add_sim_arguments
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of `coldpick eval`."""
+    parser.add_argument("--model", required=True, help="a .pt checkpoint or an .onnx model")
+    parser.add_argument("--data", required=True, help="a YOLO data.yaml, or `sim`")
+    parser.add_argument("--split", choices=("val", "train"), default="val", help="which split (default val)")
+    parser.add_argument("--conf", type=float, default=0.25, help="operating confidence threshold (default 0.25)")
+    parser.add_argument("--threads", type=int, default=2, help="inference threads (default 2, the edge box)")
+    parser.add_argument("--device", default="cpu", help="for .pt models: cpu, auto, cuda (default cpu)")
+    parser.add_argument("--max-images", type=int, metavar="N", help="only the first N images")
+    parser.add_argument("--out", default="runs/eval", help="folder for the PR-curve PNG (default runs/eval)")
+    parser.add_argument("--json", action="store_true", help="print the figures as one JSON object on the last line")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_sim_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Evaluate, print a short table, and the JSON line when asked."""
+    import sys
+
+    from train.dataset import load_data_yaml
+    from train.errors import TrainError
+    from train.evaluate import evaluate_model
+
+    if not 0 < args.conf < 1:
+        raise TrainError(f"--conf {args.conf}: expected 0 < conf < 1")
+    if args.threads < 1:
+        raise TrainError(f"--threads {args.threads}: expected >= 1")
+    if args.data == "sim":
+        from train.sim_data import sim_dataset
+
+        spec = load_data_yaml(sim_dataset(args.cache_dir, args.sim_train, args.sim_val, args.sim_seed,
+                                          args.sim_val_seed))
+    else:
+        spec = load_data_yaml(args.data)
+    report = evaluate_model(args.model, spec, split=args.split, conf_thres=args.conf, threads=args.threads,
+                            device=args.device, out_dir=args.out, max_images=args.max_images,
+                            show_progress=not args.no_progress)
+    m, lat = report.metrics, report.latency_ms
+    print(f"{report.model} ({report.kind} {report.precision_kind}) on {report.data} {report.split}: "
+          f"{m.images} images, {m.instances} instances")
+    print(f"  mAP50 {m.map50:.4f}   mAP50-95 {m.map50_95:.4f}")
+    print(f"  at conf {m.conf_thres}: precision {m.precision:.4f}  recall {m.recall:.4f}  "
+          f"TP {m.tp}  FP {m.fp}  FN {m.fn}  FN rate {m.fn_rate:.2%}  FP rate {m.fp_rate:.2%}")
+    print(f"  latency ms ({report.threads} threads): total p50 {lat['total']['p50']:.1f} p95 {lat['total']['p95']:.1f}"
+          f"  (letterbox {lat['letterbox']['p50']:.1f}, infer {lat['infer']['p50']:.1f}, nms {lat['nms']['p50']:.1f})")
+    if report.pr_png:
+        print(f"  PR curve: {report.pr_png}")
+    if args.json:
+        sys.stdout.flush()
+        print(json.dumps(report.summary()))
+    return 0
