@@ -18,8 +18,16 @@ from edge_runtime.errors import ColdpickError
 
 # (name, module, one-line help). Order is the order shown by --help.
 COMMANDS: list[tuple[str, str, str]] = [
+    ("calib", "calib.cli", "stereo and camera-to-gantry calibration: make, check and import calibration files"),
     ("console", "console.cli", "operator console tools: hash an operator password for the users file"),
     ("deploy", "deploy.cli", "install the edge box's service, venv, config and udev rule under a root (or remove them)"),
+    ("emulator", "firmware_protocol.cli", "the gantry MCU firmware emulator on a pty, with fault injection"),
+    ("eval", "train.eval_cli", "measure a .pt or .onnx detector on a dataset: mAP, FN/FP rates, latency, PR curve"),
+    ("export", "export.cli", "turn weights into a checked, self-describing ONNX model (FP32 or INT8)"),
+    ("models", "models.cli", "list the model variants with parameter counts and GFLOPs"),
+    ("protocol", "firmware_protocol.protocol_cli", "MCU wire protocol tools: decode a byte dump, benchmark codec and link"),
+    ("sim", "sim.cli", "the synthetic cold-store warehouse: YOLO datasets, preview sheets, scenes, speed bench"),
+    ("train", "train.cli", "train a carton detector on the synthetic warehouse or a YOLO dataset (yolov5 recipe)"),
 ]
 
 EPILOG = """\
