@@ -208,7 +208,7 @@ class EdgeLoop:
         self.report = RunReport()
         self.skipped_world_m: list[np.ndarray] = []
         self._ready_sent = False
-        self._last_status = 0.0
+        self._status_mark = (0.0, 0)  # (monotonic s, frames) when STATUS was last sent, for its FPS
 
     def run(self, frames: int | None = None, picks: int | None = None,
             on_pick: Callable[[PickRecord], None] | None = None) -> RunReport:
@@ -257,8 +257,7 @@ class EdgeLoop:
         except FrameTimeout as exc:
             c.frame_timeouts += 1
             log.warning("no frame: %s", exc)
-            self._tick()
-            return None
+            return None  # no watchdog ping: a camera that stays silent gets the service restarted
         capture_ms = (time.monotonic() - t_wait) * 1e3
         seen = self.perceive(frame)
         if self.bridge is not None:
@@ -400,18 +399,28 @@ class EdgeLoop:
         return _status_dict(s)
 
     def _tick(self, first_frame: bool = False) -> None:
-        """Progress: ping the watchdog, send READY once, STATUS now and then."""
+        """Progress: READY at the first processed frame, then WATCHDOG=1 and now and then STATUS.
+
+        Only processed frames and the bounded waits inside a pick step count as progress; a frame
+        timeout does not, so a camera that stays silent for WatchdogSec gets the service restarted.
+        Before READY systemd's watchdog is not armed, and homing at start-up sends nothing.
+        """
         if self.notifier is None:
             return
+        c = self.report.counters
+        now = time.monotonic()
         if first_frame and not self._ready_sent:
             self.notifier.ready("picking: model loaded, link up, first frame processed")
             self._ready_sent = True
+            self._status_mark = (now, c.frames)
+        if not self._ready_sent:
+            return
         self.notifier.progress()
-        now = time.monotonic()
-        if now - self._last_status >= self.config.service.status_interval_s:
-            c = self.report.counters
-            self.notifier.status(f"picks {c.picks_ok} ok {c.picks_failed} failed, frames {c.frames}")
-            self._last_status = now
+        t_mark, frames_mark = self._status_mark
+        if now - t_mark >= self.config.service.status_interval_s:
+            fps = (c.frames - frames_mark) / (now - t_mark)
+            self.notifier.status(f"picks {c.picks_ok} ok {c.picks_failed} failed, {fps:.1f} FPS, frames {c.frames}")
+            self._status_mark = (now, c.frames)
 
     def attach_console(self, bridge: Any, control: Any) -> None:
         """Publish every frame to the console bridge and take operator commands through `control`."""

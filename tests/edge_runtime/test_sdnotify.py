@@ -248,3 +248,129 @@ def test_progress_pings_only_when_due(receiver):
     time.sleep(0.1)
     assert len(receiver.times_of("WATCHDOG=1")) == 1
     notifier.close()
+
+
+# ---- the real edge loop and the real `coldpick run` --------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def blank_model(tmp_path_factory) -> Path:
+    """A bare yolov5-format ONNX (stride + names only) that sees nothing: the loop runs frames, never picks."""
+    import numpy as np
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    graph = helper.make_graph(
+        [helper.make_node("ReduceMean", ["images"], ["m"], keepdims=0),
+         helper.make_node("Mul", ["m", "zero"], ["z"]),
+         helper.make_node("Add", ["z", "boxes"], ["output0"])],
+        "blank",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, 64, 64])],
+        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, [1, 4, 6])],
+        [numpy_helper.from_array(np.zeros((), np.float32), "zero"),
+         numpy_helper.from_array(np.zeros((1, 4, 6), np.float32), "boxes")],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.helper.set_model_props(model, {"stride": "32", "names": "{0: 'carton'}"})
+    path = tmp_path_factory.mktemp("blank") / "blank.onnx"
+    onnx.save(model, str(path))
+    return path
+
+
+def _steady_gaps(pings: list[float]) -> tuple[list[float], float]:
+    """Gaps between pings without the longest one, and the longest one."""
+    gaps = [b - a for a, b in zip(pings, pings[1:])]
+    longest = max(gaps)
+    gaps.remove(longest)
+    return gaps, longest
+
+
+def test_the_edge_loop_pings_only_while_frames_flow_and_a_hung_stage_stops_it(receiver, blank_model):
+    """The real loop (sim camera, model, emulator on a pty): a stage that hangs stops the pings, not the threads."""
+    from contextlib import ExitStack
+
+    from edge_runtime.config import load_config
+    from edge_runtime.run_cli import build_loop
+
+    period_s, hang_s, hang_at = 1.0, 2.5, 12  # the sim renders ~5 frames/s on a loaded 2-core box
+    config = load_config(overrides={"model.path": str(blank_model), "link.emulator_time_scale": 25.0,
+                                    "service.status_interval_s": 0.5})
+    notifier = Notifier(receiver.env_value, WatchdogPacer(period_s))
+    stop = threading.Event()
+    hung = threading.Event()
+    with ExitStack() as stack:
+        loop = build_loop(config, stack, stop, notifier)
+        perceive, frames = loop.perceive, [0]
+
+        def perceive_then_hang(frame):
+            frames[0] += 1
+            if frames[0] == hang_at:
+                hung.set()
+                time.sleep(hang_s)  # the injected hang, inside the loop thread; capture and link threads run on
+            return perceive(frame)
+
+        loop.perceive = perceive_then_hang
+        thread = threading.Thread(target=loop.run, kwargs={"frames": hang_at + 25}, daemon=True)
+        t_start = time.monotonic()
+        thread.start()
+        assert hung.wait(60), "the loop never reached the hang"
+        t_hang = time.monotonic()
+        thread.join(120)
+        assert not thread.is_alive()
+        heartbeats_during_hang = loop.link.stats.frames_tx  # the link's own threads were alive throughout
+    t_ready = receiver.wait_for("READY=1")
+    pings = receiver.times_of("WATCHDOG=1")
+    assert t_ready > t_start and all(t > t_ready - 0.01 for t in pings), "a ping before READY"
+    steady, longest = _steady_gaps(pings)
+    i = [b - a for a, b in zip(pings, pings[1:])].index(longest)
+    assert pings[i] <= t_hang + 0.05 and pings[i + 1] >= t_hang + hang_s - 0.05, "the longest silence is the hang"
+    assert len(steady) >= 4, pings
+    assert min(steady) >= period_s / 2 - 0.02 and max(steady) < period_s, steady
+    assert heartbeats_during_hang > 10
+    status = [m for _, m in receiver.messages if m.startswith("STATUS=picks ")]
+    assert status and all(" FPS" in m for m in status), status
+    notifier.close()
+
+
+def test_coldpick_run_under_a_notify_socket(receiver, blank_model, tmp_path):
+    """`coldpick run` as systemd starts it: READY, pings at half WATCHDOG_USEC that stop while the camera is
+    unplugged (frames stop flowing), STATUS with picks and FPS, STOPPING on SIGTERM, exit 0."""
+    from edge_runtime.config import load_config, to_toml
+
+    period_s, dropout_s = 1.2, 3.0
+    config = load_config(overrides={
+        "model.path": str(blank_model), "link.emulator_time_scale": 25.0, "service.status_interval_s": 0.5,
+        "source.url": f"sim?dropout_after=20&dropout_s={dropout_s}", "source.read_timeout_s": 0.3})
+    path = tmp_path / "coldpick.toml"
+    path.write_text(to_toml(config))
+    env = dict(os.environ, NOTIFY_SOCKET=receiver.env_value, WATCHDOG_USEC=str(int(period_s * 1e6)))
+    env.pop("WATCHDOG_PID", None)
+    t0 = time.monotonic()
+    proc = subprocess.Popen([sys.executable, "-m", "edge_runtime.cli", "run", "--config", str(path)], cwd=ROOT,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t_ready = receiver.wait_for("READY=1", timeout_s=90)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # until the dropout is over and pings have resumed for a while
+            pings = receiver.times_of("WATCHDOG=1")
+            if len(pings) > 3 and max(b - a for a, b in zip(pings, pings[1:])) >= dropout_s - 0.5 \
+                    and time.monotonic() - pings[-1] < period_s and pings[-1] - t_ready > dropout_s + 2.0:
+                break
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert t_ready - t0 > 0.5 and "READY=1\nSTATUS=picking: model loaded, link up, first frame processed" in \
+        [m for _, m in receiver.messages]
+    pings = receiver.times_of("WATCHDOG=1")
+    steady, longest = _steady_gaps(pings)
+    assert longest >= dropout_s - 0.5, (longest, pings)  # the camera was silent: no pings
+    assert "virtual camera unplugged" in err or "no frame" in err
+    assert steady and max(steady) < period_s and min(steady) >= period_s / 2 - 0.03, steady
+    assert any(m.startswith("STATUS=picks 0 ok 0 failed, ") and " FPS" in m for _, m in receiver.messages)
+    t_stop = receiver.wait_for("STOPPING=1")
+    assert t_stop >= pings[-1] - 0.05 and "SIGTERM received" in err
