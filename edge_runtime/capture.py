@@ -12,8 +12,9 @@ read by a grab thread that keeps only the newest frame (and the driver buffer is
 were overwritten unread are counted as superseded. Files, folders and the synthetic stack are read on
 demand, so the frame handed over is made at the moment it is asked for.
 
-A source that fails (a read error, a read slower than `read_timeout_s`, an unplugged camera) is closed
-and reopened with exponential backoff; every failure and reopen is counted and logged.
+A source that fails (a read error, a live read slower than `read_timeout_s`, an unplugged camera) is
+closed and reopened with exponential backoff; every failure and reopen is counted and logged. An
+on-demand read that is slow (the sim re-rendering the stack after a pick) is counted, and its frame used.
 
     with open_capture("sim", config.source) as cap:
         frame = cap.next_frame(timeout_s=2.0)     # StereoFrame(left, right, t_capture, seq, truth)
@@ -76,6 +77,7 @@ class CaptureStats:
     read_failures: int = 0
     open_failures: int = 0
     reopens: int = 0
+    slow_reads: int = 0  # on-demand reads slower than read_timeout_s (used: the frame is fresh)
     last_error: str = ""
 
     def as_dict(self) -> dict[str, Any]:
@@ -124,6 +126,8 @@ class UvcBackend(Backend):
 
     def open(self) -> None:
         """Open the device, ask for the size and fps, and keep the driver queue at one frame."""
+        if self.device.startswith("/dev/") and not Path(self.device).exists():
+            raise SourceError(f"no camera at {self.device} (is it plugged in? `ls /dev/video*` lists the cameras)")
         index: Any = int(self.device[len("/dev/video"):]) if self.device.startswith("/dev/video") and \
             self.device[len("/dev/video"):].isdigit() else self.device
         cap = cv2.VideoCapture(index, cv2.CAP_V4L2)
@@ -453,8 +457,14 @@ class Capture:
             return None
         read_s = time.monotonic() - t0
         if read_s > self.cfg.read_timeout_s:
-            self._fail(f"read took {read_s:.2f} s (limit {self.cfg.read_timeout_s:.2f} s)", read=True)
-            return None
+            if self.backend.live:  # a camera that stalls this long is wedged: reopen it
+                self._fail(f"read took {read_s:.2f} s (limit {self.cfg.read_timeout_s:.2f} s)", read=True)
+                return None
+            # An on-demand frame is made when asked for (the sim re-renders after a pick), so it is
+            # still fresh: use it, but count it.
+            self.stats.slow_reads += 1
+            log.info("%s: read took %.2f s (limit %.2f s); frame used, it was made on demand",
+                     self.name, read_s, self.cfg.read_timeout_s)
         self._failures_in_row = 0
         self._seq += 1
         self.stats.frames += 1

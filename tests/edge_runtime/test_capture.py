@@ -67,7 +67,7 @@ def test_bad_urls_and_modes_are_refused_with_a_clear_error():
         make_backend("zed:/dev/video0?width=1280&height=720", cfg)
     with pytest.raises(SourceError, match="name the device"):
         make_backend("v4l2:", cfg)
-    with pytest.raises(SourceError, match="cannot open camera /dev/video97"):
+    with pytest.raises(SourceError, match="no camera at /dev/video97"):
         open_capture("zed:/dev/video97", cfg)
     with pytest.raises(SourceError, match="no such file"):
         open_capture("video:/nonexistent/stack.mp4", cfg)
@@ -173,3 +173,15 @@ def test_source_that_disappears_is_reopened_with_backoff_and_counted(tmp_path, c
     assert cap.stats.reopens == 1
     assert cap.stats.read_failures >= 1
     assert "retrying in" in caplog.text and "reopened" in caplog.text
+
+
+def test_a_slow_on_demand_read_is_counted_and_its_frame_used():
+    # The sim renders when asked (after a pick it re-renders the stack), so a slow read is still a fresh frame;
+    # only a live camera that stalls is treated as failed and reopened.
+    cfg = source_cfg(read_timeout_s=0.05)
+    with open_capture("sim?width=320&height=180", cfg) as cap:
+        frame = cap.next_frame(timeout_s=30.0)
+        age_s = time.monotonic() - frame.t_capture
+    assert frame.left.shape == (180, 320, 3) and frame.truth is not None
+    assert cap.stats.slow_reads >= 1 and cap.stats.read_failures == 0 and cap.stats.reopens == 0
+    assert age_s < cfg.max_frame_age_s
