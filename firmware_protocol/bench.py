@@ -9,6 +9,7 @@ import time
 
 from firmware_protocol import codec
 from firmware_protocol.emulator import EmulatorOptions
+from firmware_protocol.errors import LinkTimeout
 from firmware_protocol.link import open_link
 
 
@@ -48,15 +49,24 @@ def codec_throughput(n_frames: int = 200_000) -> dict:
 
 def link_latency(url: str = "emu", n_commands: int = 2000, emulator_options: EmulatorOptions | None = None,
                  command: str = "GET_STATUS") -> dict:
-    """Send n_commands over the link and report round-trip percentiles and the link counters."""
+    """Send n_commands over the link and report round-trip percentiles and the link counters.
+
+    The percentiles cover commands answered on their first try; a command that failed after its last try
+    is counted in `failed` (on a clean line there are none).
+    """
+    failed = 0
     with open_link(url, emulator_options=emulator_options) as link:
         t0 = time.perf_counter()
         for _ in range(n_commands):
-            link.send(command)
+            try:
+                link.send(command)
+            except LinkTimeout:
+                failed += 1
         elapsed = time.perf_counter() - t0
         stats = link.stats
         samples_ms = sorted(s * 1000 for s in stats.rtt_s)
-        return dict(url=url, command=command, commands=n_commands, commands_per_s=n_commands / elapsed,
+        return dict(url=url, command=command, commands=n_commands, failed=failed, commands_per_s=n_commands / elapsed,
                     rtt_p50_ms=stats.rtt_p50_ms, rtt_p99_ms=stats.rtt_p99_ms,
-                    rtt_max_ms=samples_ms[-1] if samples_ms else float("nan"),
-                    retransmits=stats.retransmits, timeouts=stats.timeouts, crc_errors=stats.crc_errors)
+                    rtt_max_ms=samples_ms[-1] if samples_ms else float("nan"), first_try=len(samples_ms),
+                    retransmits=stats.retransmits, timeouts=stats.timeouts, crc_errors=stats.crc_errors,
+                    cobs_errors=stats.cobs_errors, dropped_bytes=stats.dropped_bytes)

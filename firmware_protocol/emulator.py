@@ -263,6 +263,11 @@ class Emulator:
         with self._lock:
             (self.mcu.plant.limit_pressed.add if pressed else self.mcu.plant.limit_pressed.discard)(i)
 
+    def press_estop(self, pressed: bool = True) -> None:
+        """Push the machine's e-stop button (ESTOP latched, FAULT event) or pull it out again (RESET then works)."""
+        with self._lock:
+            self.mcu.plant.estop_pressed = pressed
+
     def set_vacuum_leak(self, leaking: bool = True) -> None:
         """A torn cup: vacuum cannot hold, so a gripped carton slips (VACUUM_LOST)."""
         with self._lock:

@@ -37,6 +37,10 @@ log = logging.getLogger("coldpick.link")
 READ_TIMEOUT_S = 0.02
 RECENT_FRAMES = 64  # kept each way and dumped, decoded, when a command fails
 EVENT_QUEUE_SIZE = 1000
+FAULT_LOG_INTERVAL_S = 1.0  # line faults are logged as one summary line at most this often
+# The counters that mean the line or the MCU misbehaved; each increase is logged (summed per interval).
+FAULT_COUNTERS = ("retransmits", "timeouts", "stale_replies", "crc_errors", "cobs_errors", "dropped_bytes",
+                  "malformed", "events_missed", "events_dropped", "io_errors")
 
 
 @dataclass(frozen=True)
@@ -214,12 +218,15 @@ class HostLink:
         self._motion_started: dict[int, int] = {}  # motion seq -> reset generation when its ACK arrived
         self._motion_done: dict[int, MotionResult] = {}
         self._recent: deque[tuple[float, str, str]] = deque(maxlen=2 * RECENT_FRAMES)
+        self._faults_logged = {name: 0 for name in FAULT_COUNTERS}
+        self._faults_logged_t = time.monotonic()
         self._closed = False
 
     # ---- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
         """Start the reader and heartbeat threads."""
         self.port.reset_input_buffer()
+        self._faults_logged_t = time.monotonic()
         for target, name in ((self._reader, "coldpick-link-rx"), (self._heartbeat, "coldpick-link-hb")):
             thread = threading.Thread(target=target, name=name, daemon=True)
             thread.start()
@@ -239,6 +246,7 @@ class HostLink:
         self.port.close()
         if self.emulator is not None:
             self.emulator.close()
+        self._log_faults(time.monotonic(), force=True)
         log.info("link closed: %s", self.stats.as_dict())
 
     def __enter__(self) -> "HostLink":
@@ -412,6 +420,8 @@ class HostLink:
                 if attempt > 1:
                     with self._cond:
                         self.stats.retransmits += 1
+                    log.debug("%s seq %d: no reply in %.0f ms, sending try %d of %d", name, seq,
+                              ack_timeout_s * 1000, attempt, tries)
                 t_sent = time.monotonic()
                 self._write(wire, msg)
                 deadline = t_sent + ack_timeout_s
@@ -622,6 +632,21 @@ class HostLink:
             if lost:
                 log.error("no frame from the MCU for %.0f ms: link lost", self.link_lost_s * 1000)
                 self._emit(Event("LINK_LOST", now, detail=f"no MCU frame for {self.link_lost_s:.1f} s"))
+            self._log_faults(now)
+
+    def _log_faults(self, now: float, force: bool = False) -> None:
+        """One warning line with what the fault counters gained since the last one (at most once per interval)."""
+        if not force and now - self._faults_logged_t < FAULT_LOG_INTERVAL_S:
+            return
+        with self._cond:
+            totals = {name: getattr(self.stats, name) for name in FAULT_COUNTERS}
+        gained = {name: totals[name] - self._faults_logged[name] for name in FAULT_COUNTERS}
+        if not any(gained.values()):
+            return
+        log.warning("link faults in the last %.1f s: %s (totals: %s)", now - self._faults_logged_t,
+                    ", ".join(f"+{v} {k}" for k, v in gained.items() if v),
+                    ", ".join(f"{k} {v}" for k, v in totals.items() if v))
+        self._faults_logged, self._faults_logged_t = totals, now
 
 
 def _emu_options(base: EmulatorOptions | None, query: dict[str, list[str]]) -> EmulatorOptions:

@@ -118,7 +118,7 @@ class LogEntry:
     """One line of the emulator's log: what the firmware did with a frame, or an event it raised."""
 
     t_wall_s: float
-    kind: str  # exec, dup, nack, event, boot, fault, grip, release
+    kind: str  # exec, dup, nack, event, boot, fault, grip, release, input
     name: str
     seq: int = 0
     values: dict = field(default_factory=dict)
@@ -135,6 +135,7 @@ class Plant:
     stalled: set[int] = field(default_factory=set)
     limit_pressed: set[int] = field(default_factory=set)
     vacuum_leak: bool = False
+    estop_pressed: bool = False  # the machine's mushroom button: it latches mechanically until pulled out
 
 
 class Mcu:
@@ -334,6 +335,8 @@ class Mcu:
             bits |= FAULT[f"LIMIT_{AXES[axis].upper()}"]
         if self.host_lost:
             bits |= FAULT["WATCHDOG"]
+        if self.plant.estop_pressed:
+            bits |= FAULT["ESTOP"]
         return bits
 
     def _estop(self) -> None:
@@ -486,6 +489,10 @@ class Mcu:
         wall, t_mech = self.clock.wall(), self.clock.mech()
         if self._reboot_at is not None and wall >= self._reboot_at:
             self._boot(codec.RESET_CAUSE["COMMAND"])
+        if self.plant.estop_pressed and self.state != STATE["ESTOP"]:
+            self._record("input", "ESTOP_BUTTON", note="e-stop button pressed")
+            log.warning("e-stop button pressed")
+            self._estop()
         if self.motion is not None:
             self._advance_motion(t_mech)
         for axis in self.plant.limit_pressed:

@@ -10,6 +10,7 @@ examples:
   coldpick protocol decode capture.bin
   echo "09 01 03 81 04 33 6b 4b be 00" > ack.hex && coldpick protocol decode ack.hex
   coldpick protocol bench                                   # codec + 2000 GET_STATUS over the emulator pty
+  coldpick protocol bench --url 'emu?noise=0.01'            # the same on a line that spoils 1% of bytes each way
   coldpick protocol bench --url serial:///dev/ttyACM0?baud=921600 --commands 500
 """
 
@@ -79,7 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     bench = sub.add_parser("bench", help="codec frames/s and link round-trip p50/p99")
     bench.add_argument("--frames", type=int, default=200_000, help="frames to encode and parse (default 200000)")
     bench.add_argument("--commands", type=int, default=2000, help="GET_STATUS round trips (default 2000)")
-    bench.add_argument("--url", default="emu", help="link URL (default: emu, the emulator on a pty)")
+    bench.add_argument("--url", default="emu",
+                       help="link URL (default: emu, the emulator on a pty; emu?noise=0.01 spoils 1%% of bytes each way)")
     bench.add_argument("--json", type=Path, metavar="FILE", help="also write the figures as JSON")
 
 
@@ -100,7 +102,8 @@ def main(args: argparse.Namespace) -> int:
           f"({c['parse_mbyte_per_s']:.1f} MB/s, mean frame {c['mean_frame_bytes']:.1f} B, {c['frames']} frames)")
     print(f"link {lk['url']}: {lk['commands']} x {lk['command']}: round trip p50 {lk['rtt_p50_ms']:.3f} ms, "
           f"p99 {lk['rtt_p99_ms']:.3f} ms, max {lk['rtt_max_ms']:.3f} ms, {lk['commands_per_s']:,.0f} commands/s, "
-          f"retransmits {lk['retransmits']}, timeouts {lk['timeouts']}")
+          f"retransmits {lk['retransmits']}, failed {lk['failed']}, CRC errors {lk['crc_errors']}, "
+          f"COBS errors {lk['cobs_errors']}")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     return 0

@@ -13,7 +13,7 @@ from firmware_protocol.errors import (
     CommandFailed, HandshakeError, LinkError, LinkTimeout, McuResetDetected, MotionFailed,
 )
 from firmware_protocol.kinematics import move_duration_s
-from firmware_protocol.link import open_link
+from firmware_protocol.link import FAULT_LOG_INTERVAL_S, open_link
 from firmware_protocol.mcu import McuConfig
 
 SCALE = 20.0  # mechanics 20x faster than real time; protocol timers stay real
@@ -121,6 +121,30 @@ def test_estop_latches_then_reset_and_rehome(link):
     assert link.wait_motion_done(timeout_s=5).ok
 
 
+def test_estop_button_latches_until_pulled_out(link):
+    homed(link)
+    link.suction(True)
+    drain(link)
+    link.move_to(2_000_000, 1_000_000, 1_000_000, speed_um_s=1_000_000)
+    time.sleep(0.03)
+    link.emulator.press_estop()
+    with pytest.raises(MotionFailed, match="ESTOP"):
+        link.wait_motion_done(timeout_s=2)
+    fault = next(e for e in drain(link) if e.kind == "FAULT")
+    assert fault.message.raised == codec.FAULT["ESTOP"] and codec.STATES[fault.message.state] == "ESTOP"
+    status = link.get_status()
+    assert status.state == "ESTOP" and status.suction_on and not status.homed
+    with pytest.raises(CommandFailed) as refused:
+        link.reset()  # the button is still pressed
+    assert refused.value.code == "CANNOT_CLEAR" and refused.value.detail == codec.FAULT["ESTOP"]
+    link.emulator.press_estop(False)
+    link.reset()
+    homed(link)
+    link.move_to(100_000, 100_000, 1_000_000, speed_um_s=500_000)
+    assert link.wait_motion_done(timeout_s=5).ok
+    assert [e.name for e in link.emulator.log_entries("input")] == ["ESTOP_BUTTON"]
+
+
 def test_watchdog_trips_when_the_heartbeat_stops(link):
     homed(link)
     link.suction(True)
@@ -218,11 +242,12 @@ def test_open_by_tty_path_and_bad_urls(no_leaks):
         open_link("emu?speed=3")
 
 
-def test_noisy_line_200_commands_none_twice_none_lost(no_leaks):
+def test_noisy_line_200_commands_none_twice_none_lost(no_leaks, caplog):
     """1% of bytes dropped or flipped each way: every command ends ACKed or raised, none runs twice."""
     noise = LineFaults(drop_rate=0.005, flip_rate=0.005)
     opts = EmulatorOptions(time_scale=200.0, rx_faults=noise, tx_faults=noise, seed=11)
     with open_link("emu", emulator_options=opts, ack_timeout_s=0.03, max_tries=8) as lk:
+        t_start = time.monotonic()
         lk.home()
         lk.wait_motion_done(timeout_s=10)
         outcomes = []  # (seq or None, name, fields, outcome)
@@ -255,3 +280,6 @@ def test_noisy_line_200_commands_none_twice_none_lost(no_leaks):
     assert counters["duplicates"] > 0, "no retransmit reached the MCU twice: the dedupe path was not exercised"
     ok = sum(1 for o in outcomes if o[3] == "ok")
     assert ok >= 190, Counter(o[3] for o in outcomes)
+    summaries = [r.getMessage() for r in caplog.records if r.getMessage().startswith("link faults in the last")]
+    assert summaries and "retransmits" in summaries[-1] and "crc_errors" in summaries[-1], "faults not logged"
+    assert len(summaries) <= 2 + (time.monotonic() - t_start) / FAULT_LOG_INTERVAL_S, "fault logging not rate-limited"

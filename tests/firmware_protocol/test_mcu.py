@@ -286,3 +286,17 @@ def test_status_reports_cold_store_temperature():
     b = Bench()
     status = b.command("GET_STATUS")
     assert -1850 <= status.temp_cdeg <= -1500
+
+
+def test_estop_button_acts_like_estop_and_holds_reset_off_while_pressed():
+    b = Bench()
+    b.hello_and_home()
+    b.command("SUCTION", on=1)
+    b.mcu.plant.estop_pressed = True
+    b.run(0.01)
+    assert b.mcu.state == codec.STATE["ESTOP"] and b.mcu.valve_on and not b.mcu.homed
+    assert b.events("FAULT")[-1].raised == codec.FAULT["ESTOP"]
+    r = b.command("RESET", mode=0)
+    assert codec.NACK_CODES[r.code] == "CANNOT_CLEAR" and r.detail == codec.FAULT["ESTOP"]
+    b.mcu.plant.estop_pressed = False
+    assert b.command("RESET", mode=0).name == "ACK" and b.mcu.state == codec.STATE["IDLE"]
