@@ -102,6 +102,7 @@ class Counters:
 
     frames: int = 0
     frame_timeouts: int = 0
+    frames_before_settle: int = 0  # captured while a pick was still running, so thrown away
     detections: int = 0
     nms_truncated_frames: int = 0
     failed_locates: int = 0
@@ -138,8 +139,8 @@ class RunReport:
         """The JSON summary (`coldpick run --json` prints this as its last line)."""
         c = self.counters
         cap = self.capture
-        dropped = cap.get("superseded", 0) + cap.get("stale", 0) + c.frame_timeouts
-        return {
+        dropped = cap.get("superseded", 0) + cap.get("stale", 0) + c.frame_timeouts + c.frames_before_settle
+        return _finite({
             "picks_ok": c.picks_ok,
             "picks_failed": c.picks_failed,
             "loc_error_mm": _stats(self.loc_error_mm, (95,)),
@@ -155,7 +156,18 @@ class RunReport:
             "final_status": self.final_status,
             "stop_reason": self.stop_reason,
             "wall_s": round(self.wall_s, 3),
-        }
+        })
+
+
+def _finite(value: Any) -> Any:
+    """NaN and infinities (an RTT with no samples) as None, so the summary is strict JSON."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _stats(values: list[float], percentiles: tuple[int, ...]) -> dict[str, float | int | None]:
@@ -207,6 +219,7 @@ class EdgeLoop:
         self.control: Any = None  # console.operator.OperatorControl: mode, system switch, manual commands
         self.report = RunReport()
         self.skipped_world_m: list[np.ndarray] = []
+        self._settled_at = 0.0  # monotonic s when the last pick ended; older frames show the old stack
         self._ready_sent = False
         self._status_mark = (0.0, 0)  # (monotonic s, frames) when STATUS was last sent, for its FPS
 
@@ -253,7 +266,7 @@ class EdgeLoop:
         c, r = self.report.counters, self.report
         t_wait = time.monotonic()
         try:
-            frame = self.capture.next_frame(timeout_s=self.config.source.read_timeout_s)
+            frame = self._fresh_frame()
         except FrameTimeout as exc:
             c.frame_timeouts += 1
             log.warning("no frame: %s", exc)
@@ -300,6 +313,16 @@ class EdgeLoop:
         c.empty_frames = 0
         return self._pick(choice.target, names[choice.target.index], err_mm[choice.target.index], age_ms)
 
+    def _fresh_frame(self) -> StereoFrame:
+        """The newest frame taken after the last pick ended: one from during the pick shows the old stack."""
+        deadline = time.monotonic() + self.config.source.read_timeout_s
+        while True:
+            frame = self.capture.next_frame(timeout_s=max(0.0, deadline - time.monotonic()))
+            if frame.t_capture >= self._settled_at:
+                return frame
+            self.report.counters.frames_before_settle += 1
+            log.debug("frame %d was captured before the last pick ended; taking a newer one", frame.seq)
+
     def _pick(self, target: Target, carton: str | None, error_mm: float, age_ms: float) -> PickRecord:
         c, r = self.report.counters, self.report
         t0 = time.monotonic()
@@ -316,6 +339,7 @@ class EdgeLoop:
             log.error("link fault during pick: %s", exc)
             outcome = PickOutcome(False, f"link: {exc}", 0, time.monotonic() - t0)
             self._recover_after_failure()
+        self._settled_at = time.monotonic()
         if outcome.ok:
             c.picks_ok += 1
         else:
@@ -456,6 +480,7 @@ def _status_dict(s: Any) -> dict[str, Any]:
 
 
 def _link_stats(link: Any) -> dict[str, Any]:
+    """The link's counters and RTT percentiles (LinkStats.as_dict), not its raw RTT samples."""
     stats = link.stats
     stats = stats() if callable(stats) else stats
-    return _status_dict(stats)
+    return stats.as_dict() if hasattr(stats, "as_dict") else _status_dict(stats)

@@ -11,6 +11,7 @@ examples:
   coldpick run --picks 10                         the demo: ten pick attempts on the synthetic stack
   coldpick run --frames 50 --json                 50 frames; the last line is the summary as JSON
   coldpick run --print-config > coldpick.toml     the effective config, to edit and pass with --config
+  coldpick run --model /tmp/early.onnx --picks 3  another ONNX detector (coldpick export makes one)
   coldpick run --config /etc/coldpick/coldpick.toml --source zed:/dev/video0 \\
                --link 'serial:///dev/ttyACM0?baud=921600'     the real machine
 """
@@ -38,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML config overriding the embedded defaults")
     parser.add_argument("--source", metavar="URL", help="frame source: sim, zed:/dev/videoN, v4l2:..., video:FILE, dir:DIR")
     parser.add_argument("--link", metavar="URL", help="MCU link: emu, serial:///dev/ttyACM0?baud=921600, a pyserial URL")
+    parser.add_argument("--model", metavar="FILE", help="ONNX detector (default: the shipped models/weights/ one)")
     bound = parser.add_mutually_exclusive_group()
     bound.add_argument("--frames", type=_positive, metavar="N", help="stop after N processed frames")
     bound.add_argument("--picks", type=_positive, metavar="N", help="stop after N pick attempts (ok or failed)")
@@ -54,7 +56,8 @@ def _positive(text: str) -> int:
 
 def main(args: argparse.Namespace) -> int:
     """Load the config, build the stages, run the loop, print the picks and the summary."""
-    overrides = {k: v for k, v in (("source.url", args.source), ("link.url", args.link)) if v}
+    overrides = {k: v for k, v in (("source.url", args.source), ("link.url", args.link), ("model.path", args.model))
+                 if v}
     config = load_config(args.config, overrides)
     if args.print_config:
         sys.stdout.write(to_toml(config))
@@ -76,7 +79,7 @@ def main(args: argparse.Namespace) -> int:
     summary = report.summary()
     print_summary(summary)
     if args.json:
-        print(json.dumps(summary, default=_jsonable))
+        print(json.dumps(summary, default=_jsonable, allow_nan=False))
     return 0
 
 
@@ -85,9 +88,9 @@ def build_loop(config: Config, stack: ExitStack, stop: threading.Event, notifier
     from edge_runtime.capture import open_capture
     from firmware_protocol.link import open_link
 
-    perception = build_perception(config)
-    capture = open_capture(config.source.url, config.source)
+    capture = open_capture(config.source.url, config.source)  # first: a bad URL fails before the model loads
     stack.callback(capture.close)
+    perception = build_perception(config)
     link = open_link(config.link.url, **_link_options(config))
     stack.callback(link.close)
     scene = getattr(capture.backend, "stack", None)
@@ -185,13 +188,13 @@ def _print_pick(record: PickRecord) -> None:
     verdict = "ok" if o.ok else f"FAILED ({o.reason})"
     retries = f", {o.grasps} grasps" if o.grasps > 1 else ""
     print(f"pick {record.n}: carton {record.carton} at world ({x:.3f}, {y:.3f}, {z:.3f}) m, error {err}, "
-          f"cycle {o.cycle_s:.2f} s{retries}: {verdict}", flush=True)
+          f"frame age {record.frame_age_ms:.0f} ms, cycle {o.cycle_s:.2f} s{retries}: {verdict}", flush=True)
 
 
 def print_summary(s: dict[str, Any]) -> None:
     """The human-readable summary."""
     def fmt(v: Any, unit: str = "") -> str:
-        return "n/a" if v is None else f"{v:.1f}{unit}"
+        return "n/a" if v is None or v != v else f"{v:.1f}{unit}"
 
     c = s["counters"]
     cap = s["capture"]
@@ -206,12 +209,16 @@ def print_summary(s: dict[str, Any]) -> None:
         f"  end-to-end ms (capture to decision): p50 {fmt(s['e2e_ms']['p50'])}, p95 {fmt(s['e2e_ms']['p95'])}, "
         f"p99 {fmt(s['e2e_ms']['p99'])}; pick cycle s p50 {fmt(s['cycle_s']['p50'])}",
         f"  frames: {s['frames']} processed, {s['dropped_frames']} dropped (superseded {cap.get('superseded', 0)}, "
-        f"stale {cap.get('stale', 0)}, timeouts {c['frame_timeouts']}); source read failures "
-        f"{cap.get('read_failures', 0)}, reopens {cap.get('reopens', 0)}",
+        f"stale {cap.get('stale', 0)}, taken during a pick {c['frames_before_settle']}, timeouts "
+        f"{c['frame_timeouts']}); source read failures {cap.get('read_failures', 0)}, reopens "
+        f"{cap.get('reopens', 0)}, slow on-demand reads {cap.get('slow_reads', 0)}",
         f"  detections {c['detections']}, failed locates {c['failed_locates']}, low confidence {c['low_confidence']}, "
-        f"grasp retries {c['grasp_retries']}, skipped cartons {c['skipped_cartons']}",
-        f"  link: faults {c['link_faults']}, MCU resets {c['mcu_resets']}, " + ", ".join(
-            f"{k} {v}" for k, v in link.items() if not isinstance(v, (dict, list))),
+        f"outside the envelope {c['outside_envelope']}, grasp retries {c['grasp_retries']}, "
+        f"skipped cartons {c['skipped_cartons']}",
+        f"  link: {link.get('commands', 0)} commands, retransmits {link.get('retransmits', 0)}, timeouts "
+        f"{link.get('timeouts', 0)}, NACKs {link.get('nacks', 0)}, CRC errors {link.get('crc_errors', 0)}, "
+        f"dropped bytes {link.get('dropped_bytes', 0)}, RTT p50/p99 {fmt(link.get('rtt_p50_ms'))}/"
+        f"{fmt(link.get('rtt_p99_ms'))} ms; loop link faults {c['link_faults']}, MCU resets {c['mcu_resets']}",
     ]
     print("\n".join(lines), flush=True)
 
