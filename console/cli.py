@@ -1,19 +1,26 @@
-"""Operator console tools: create the credentials file the console logs operators in with.
+"""Operator console tools: the credentials file operators log in with, and the console's bench.
 
 The console itself runs inside `coldpick run` when the config says `[console] enabled = true`;
-it needs a users file of `user:scrypt$...` lines, which this command writes (mode 0600):
+it needs a users file of `user:scrypt$...` lines, which `hash-password` writes (mode 0600):
 
     coldpick console hash-password --user alice --file /etc/coldpick/console-users
     echo 'correct horse' | coldpick console hash-password --user bob --password-stdin
 
 Without --file the line is printed, to paste into a file yourself. An existing user's line is replaced.
 The password is never stored, only its salted scrypt hash; see docs/console.md for TLS deployment.
+
+`bench` measures what the console costs the real loop while a headless Chromium watches (needs Debian's
+chromium and chromium-driver), the video's delay from capture to the browser, and command round trips:
+
+    coldpick console bench                                   shipped model, sim camera, emulator
+    coldpick console bench --model /tmp/m.onnx --rounds 6 --json --out docs/console_bench.json
 """
 
 from __future__ import annotations
 
 import argparse
 import getpass
+import json
 import os
 import sys
 from pathlib import Path
@@ -30,12 +37,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     hp.add_argument("--user", required=True, help="operator name (letters, digits, _ . -)")
     hp.add_argument("--file", type=Path, help="users file to add the line to (created 0600; a same-named user is replaced)")
     hp.add_argument("--password-stdin", action="store_true", help="read the password from the first line of stdin")
+    b = sub.add_parser("bench", help="the console's cost to the loop, video delay and command round trip",
+                       description="Run the real loop in manual mode in alternating blocks, console off / console on "
+                                   "with a headless Chromium watching, and report the loop's e2e latency in each "
+                                   "(budget: +5 % at p50), the video delay capture -> browser and command round trips.")
+    b.add_argument("--config", metavar="FILE", help="TOML config overriding the embedded defaults (model, source, link)")
+    b.add_argument("--model", metavar="ONNX", help="the model to run (default: [model] path, else the shipped one)")
+    b.add_argument("--rounds", type=int, default=4, help="rounds of one off and one on block each (default 4)")
+    b.add_argument("--frames", type=int, default=40, help="frames per block (default 40)")
+    b.add_argument("--commands", type=int, default=20, help="timed commands of each kind (default 20)")
+    b.add_argument("--json", action="store_true", help="print the report as one JSON object on the last line")
+    b.add_argument("--out", type=Path, metavar="FILE", help="also write the JSON report to FILE")
 
 
 def main(args: argparse.Namespace) -> int:
     """Run the chosen console action."""
     if args.console_command == "hash-password":
         return _hash_password(args)
+    if args.console_command == "bench":
+        return _bench(args)
     raise ConsoleError(f"unknown console action {args.console_command!r}")
 
 
@@ -63,4 +83,20 @@ def _hash_password(args: argparse.Namespace) -> int:
         f.write("\n".join(kept + [line]) + "\n")
     os.replace(tmp, args.file)
     print(f"wrote {args.user} to {args.file}", file=sys.stderr)
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from console.bench import format_report, run_bench
+
+    if args.rounds < 1 or args.frames < 5 or args.commands < 1:
+        raise ConsoleError("bench: need --rounds >= 1, --frames >= 5 and --commands >= 1")
+    result = run_bench(args.config, model=args.model, rounds=args.rounds, frames=args.frames,
+                       commands=args.commands, log=lambda line: print(line, file=sys.stderr))
+    print(format_report(result))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result))
     return 0

@@ -301,13 +301,17 @@ function render(s) {
 }
 
 // ---- commands -----------------------------------------------------------------------------
+// The verdict line ends with the click-to-verdict time: what the operator waited for the loop's answer.
 async function send(cmd) {
   const out = $("cmd-result");
   out.textContent = `${cmd.action}…`; out.className = "";
+  const t0 = performance.now();
   try {
     const res = await api("/api/command", cmd);
     const body = await res.json();
-    out.textContent = `${cmd.action}: ${body.ok ? "ok" : (body.status || "refused")} ${body.message || body.error || ""}`;
+    const ms = performance.now() - t0;
+    out.textContent = `${cmd.action}: ${body.ok ? "ok" : (body.status || "refused")} ${body.message || body.error || ""}`
+      + ` (${ms.toFixed(0)} ms)`;
     out.className = body.ok ? "ok" : "bad";
     return body;
   } catch (err) {
@@ -331,6 +335,7 @@ for (const b of document.querySelectorAll(".jog button")) {
     action: "jog", axis: b.dataset.axis, step_m: Number(b.dataset.dir) * Number($("jog-step").value),
   }));
 }
+window.coldpickSend = send;  // for the console bench's timed commands
 document.addEventListener("keydown", (ev) => {
   if (ev.key === "Escape" && state.running) send({ action: "stop" });
 });
