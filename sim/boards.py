@@ -251,15 +251,17 @@ def _check_in_front(board: Board, T_eye_board: np.ndarray, eye: str) -> None:
 
 def _render_eye(rig: StereoRig, board: Board, T_eye_board: np.ndarray, eye: str, rng) -> np.ndarray:
     """The board over a dim wall, ideal pinhole at 2x, area-downsampled, then distorted (H, W) uint8."""
-    w, h = rig.image_size
-    K_ss = supersample_K(rig.K(eye), SUPERSAMPLE)
+    pad_left, pad_top, canvas_w, canvas_h = rig.ideal_canvas(eye)  # a distorted eye sees past the ideal frame
+    K_canvas = rig.K(eye).copy()
+    K_canvas[:2, 2] += (pad_left, pad_top)
+    K_ss = supersample_K(K_canvas, SUPERSAMPLE)
     # Texel density: at least one texel per supersampled pixel at the board's nearest point.
     sheet = _sheet_corners(board)
     z_min = transform_points(T_eye_board, sheet)[:, 2].min()
     px_per_square = int(np.clip(np.ceil(1.2 * K_ss[0, 0] * board.square_m / z_min), 8, 400))
     sheet_img, texel_m, origin_m = board.texture(px_per_square)
     H = texture_homography(K_ss, T_eye_board, texel_m, origin_m)
-    size_ss = (w * SUPERSAMPLE, h * SUPERSAMPLE)
+    size_ss = (canvas_w * SUPERSAMPLE, canvas_h * SUPERSAMPLE)
     # Paper is not pure white under cold-store lighting: print at 30..225 grey.
     paper = cv2.convertScaleAbs(sheet_img, alpha=195.0 / 255.0, beta=30.0)
     warped = cv2.warpPerspective(paper, H, size_ss, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
@@ -269,8 +271,8 @@ def _render_eye(rig: StereoRig, board: Board, T_eye_board: np.ndarray, eye: str,
     wall = _wall(size_ss, rng)
     alpha = coverage.astype(np.float32) / 255.0
     image_ss = wall * (1.0 - alpha) + warped.astype(np.float32) * alpha
-    image = cv2.resize(image_ss, (w, h), interpolation=cv2.INTER_AREA)
-    maps = rig.distortion_maps(eye)
+    image = cv2.resize(image_ss, (canvas_w, canvas_h), interpolation=cv2.INTER_AREA)
+    maps = rig.canvas_maps(eye)
     if maps is not None:
         image = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return np.clip(image + 0.5, 0, 255).astype(np.uint8)

@@ -20,6 +20,10 @@ from sim.rig import transform_points
 TextureFactory = Callable[[int, int, float], np.ndarray]
 
 MAX_TEXTURE_PX = 2048
+# Rasters are band-limited before use: a raster with detail up to its own Nyquist limit, resampled at
+# different sub-pixel phases in the two eyes, aliases differently in each and shows up to 0.06 px of false
+# disparity (measured on stacks at 2-3 m); 0.7 texels brings that under 0.05 px, like a real lens would.
+PREFILTER_TEXELS = 0.7
 
 # Box faces as seen from outside: (name, origin corner sign (x, y, z), u axis, v axis) in the box frame.
 # Box frame: x = width (world +X for an unrotated box), y = depth (away from the camera), z = up.
@@ -90,7 +94,7 @@ class Surface:
             raster = self.make_texture(w, h, self.texel_m)
             if self._shade is not None:
                 raster = self._lit(raster)
-            self._texture = raster
+            self._texture = cv2.GaussianBlur(raster, (0, 0), PREFILTER_TEXELS)
         return self._texture
 
     def affine_st_to_world(self) -> np.ndarray:

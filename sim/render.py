@@ -8,7 +8,8 @@ both eyes see the same texture at sub-pixel-correct positions, which is what ste
 
 After the opaque pass: translucent film is blended over what lies behind it, gap shadows are added
 from the depth buffer (a surface with nearer surfaces on both sides is in a gap), and the rig's lens
-distortion is applied last.
+distortion is applied last: a distorted eye is rasterized as an ideal pinhole image on a canvas wide enough
+for every ray it sees (`StereoRig.ideal_canvas`), then resampled.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ class EyeRender:
 def render_eye(rig: StereoRig, surfaces: list[Surface], eye: str = "left", gap_shadows: bool = True) -> EyeRender:
     """Rasterize surfaces into one eye of the rig (H, W) with a z-buffer."""
     w, h = rig.image_size
-    raster = _Raster(rig, eye)
+    raster = _Raster(rig, eye, rig.ideal_canvas(eye))
     for surface in surfaces:
         if not surface.translucent:
             raster.draw(surface)
@@ -50,7 +51,7 @@ def render_eye(rig: StereoRig, surfaces: list[Surface], eye: str = "left", gap_s
         shade = gap_shadow_gain(raster.depth)
         image = np.clip(image.astype(np.float32) * shade[..., None] + 0.5, 0, 255).astype(np.uint8)
     depth, owner = raster.depth, raster.owner
-    maps = rig.distortion_maps(eye)
+    maps = rig.canvas_maps(eye)
     if maps is not None:
         image = cv2.remap(image, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         depth = cv2.remap(depth, maps[0], maps[1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
@@ -82,10 +83,12 @@ def gap_shadow_gain(depth_m: np.ndarray) -> np.ndarray:
 class _Raster:
     """The z-buffer and colour/owner buffers of one eye, and how to draw a surface into them."""
 
-    def __init__(self, rig: StereoRig, eye: str):
-        w, h = rig.image_size
+    def __init__(self, rig: StereoRig, eye: str, canvas: tuple[int, int, int, int]):
+        pad_left, pad_top, w, h = canvas
         self.size = (w, h)
-        self.K = rig.K(eye)
+        self.K = rig.K(eye).copy()
+        self.K[0, 2] += pad_left
+        self.K[1, 2] += pad_top
         self.T_eye_world = rig.T_eye_world(eye)
         self.eye_world_m = rig.T_world_eye(eye)[:3, 3]
         self.image = np.zeros((h, w, 3), np.uint8)

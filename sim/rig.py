@@ -261,6 +261,34 @@ class StereoRig:
         """
         return self._distortion_maps[0 if _check_eye(eye) == "left" else 1]
 
+    def ideal_canvas(self, eye: str = "left") -> tuple[int, int, int, int]:
+        """(pad_left, pad_top, width, height) px: the ideal pinhole image a distorted eye is resampled from.
+
+        Barrel distortion shows more than the ideal image of the same K holds, so the ideal render must
+        reach past the frame by this much; a rig without distortion gives (0, 0, width, height).
+        """
+        return self._canvases[0 if _check_eye(eye) == "left" else 1][0]
+
+    def canvas_maps(self, eye: str = "left") -> tuple[np.ndarray, np.ndarray] | None:
+        """distortion_maps(eye) in the coordinates of ideal_canvas(eye) (shifted by its pads), or None."""
+        return self._canvases[0 if _check_eye(eye) == "left" else 1][1]
+
+    @functools.cached_property
+    def _canvases(self):
+        out = []
+        for maps in self._distortion_maps:
+            if maps is None:
+                out.append(((0, 0, self.width, self.height), None))
+                continue
+            # One pixel beyond the furthest sample keeps bilinear lookups off the canvas border.
+            left = max(0, int(np.ceil(-float(maps[0].min()))) + 1)
+            top = max(0, int(np.ceil(-float(maps[1].min()))) + 1)
+            right = max(0, int(np.ceil(float(maps[0].max()) - (self.width - 1))) + 1)
+            bottom = max(0, int(np.ceil(float(maps[1].max()) - (self.height - 1))) + 1)
+            canvas = (left, top, self.width + left + right, self.height + top + bottom)
+            out.append((canvas, (maps[0] + np.float32(left), maps[1] + np.float32(top))))
+        return tuple(out)
+
     @functools.cached_property
     def _distortion_maps(self):
         maps = []

@@ -24,6 +24,8 @@ from sim.errors import SimError
 from sim.geometry import Surface, box_corners, box_surfaces, corner_index, sheet_surface
 from sim.rig import StereoRig, invert_pose, make_pose, rotation_xyz_deg, transform_points
 
+MIN_GAP_M = 0.001  # the least air between neighbouring cartons in a row
+
 # Prop owner ids are negative; -1 means "nothing" in an id buffer.
 NO_OWNER = -1
 
@@ -43,7 +45,7 @@ class SceneConfig:
     carton_side_m: tuple[float, float] = (0.2, 0.6)
     rack_probability: float = 0.5  # per scene: a rack bay (uprights, beam) rather than a free-standing pallet
     missing_probability: float = 0.08  # front-row cartons pulled out, showing the row behind
-    tilt_probability: float = 0.05
+    tilt_probability: float = 0.12  # top-layer cartons only: nothing rests on a tilted one
     dent_probability: float = 0.08
     negatives: tuple[int, int] = (2, 6)  # hard negatives per scene (crates, sacks, wrapped goods, labels, film)
     keep_hidden: bool = False  # build back-row cartons that nothing reveals (the live stack needs them)
@@ -334,6 +336,7 @@ class _Builder:
             top_missing = set(range(k)) if rng.random() < 0.5 else set(rng.choice(n_cols, size=k, replace=False).tolist())
         for li, (z, h, d, widths, gaps, n_rows, x) in enumerate(layers):
             top_layer = li == len(layers) - 1
+            right_edge_m = [-np.inf] * n_rows  # per row: the furthest +X reach of the carton placed last
             for col, (wi, gap) in enumerate(zip(widths, gaps)):
                 front_missing = False
                 for row in range(n_rows):
@@ -344,22 +347,32 @@ class _Builder:
                     # A back-row carton boxed in on every side can never be seen: skip it unless asked.
                     seen = top_layer or front_missing or col in (0, len(widths) - 1) or cfg.keep_hidden
                     if not missing and (row == 0 or seen):
-                        self._carton(x, wi, front_y + row * (d + 0.005), d, z, h, li, row, col)
+                        right_edge_m[row] = self._carton(x, wi, front_y + row * (d + 0.005), d, z, h, li, row, col,
+                                                         right_edge_m[row], may_tilt=top_layer)
                 x += wi + gap
         return layers[-1][0] + layers[-1][1]
 
-    def _carton(self, x_left, width, y_front, depth, z_bottom, height, layer, row, col) -> None:
+    def _carton(self, x_left, width, y_front, depth, z_bottom, height, layer, row, col, clear_of_x_m: float,
+                may_tilt: bool) -> float:
+        """Place one carton clear of its left neighbour (which reaches clear_of_x_m); returns its own +X reach.
+
+        Only a carton with nothing on it may tilt (one in the top layer); a tilted one rests on its lowest
+        corner. Cartons never pass through each other.
+        """
         rng, cfg = self.rng, self.config
         w = width - rng.uniform(0.0, 0.006)
         h = height - rng.uniform(0.0, 0.008)
         d = depth
-        tilted = bool(rng.random() < cfg.tilt_probability)
+        tilted = bool(rng.random() < cfg.tilt_probability) and may_tilt
         yaw = rng.normal(0.0, 1.2)
         roll = rng.uniform(-5.0, 5.0) if tilted else rng.normal(0.0, 0.3)
         pitch = rng.uniform(-4.0, 4.0) if tilted else rng.normal(0.0, 0.3)
         push_back = abs(rng.normal(0.0, 0.012)) if rng.random() < 0.7 else rng.uniform(0.0, 0.05)
         centre = (x_left + width / 2 + rng.normal(0, 0.004), y_front + push_back + d / 2, z_bottom + h / 2)
         T = make_pose(rotation_xyz_deg(pitch, roll, yaw), centre)
+        corners = transform_points(T, box_corners((w, d, h)))
+        T[0, 3] += max(0.0, clear_of_x_m + MIN_GAP_M - corners[:, 0].min())  # a yaw or a nudge could touch it
+        T[2, 3] += z_bottom - corners[:, 2].min()  # resting on the layer below, never sunk into it
         dents = {}
         if rng.random() < cfg.dent_probability:
             sx = float(rng.choice([-1, 1]))
@@ -375,6 +388,7 @@ class _Builder:
         surfaces = box_surfaces(carton_id, "carton", T, size, texture_for, self.dens.for_box(T, size), dents,
                                 faces=("front", "left", "right", "top", "bottom"))
         self.cartons.append(Carton(carton_id, size, T, layer, row, col, tilted, dents, surfaces))
+        return float(transform_points(T, box_corners(size))[:, 0].max())
 
     # -- the room --
 
