@@ -11,6 +11,7 @@ transform T_world_cam, and the errors measured while making it. `coldpick run` r
   import-zed    start from the ZED factory calibration (SN<serial>.conf) when you have no board
   from-sim      the synthetic rig's exact calibration (the default the loop ships with)
   sim-boards    render noisy board pairs from the synthetic rig, to try `stereo` without a camera
+  locate-bench  the locate stage's error against the sim's exact face centres, per axis and distance
 
 Examples:
   coldpick calib sim-boards --out boards/ --count 18
@@ -20,6 +21,7 @@ Examples:
   coldpick calib extrinsic --calib calib.json --view board_a.png@0.90,1.50,1.20 --view board_b.png@1.30,2.00,0.90 \\
       --board 9x6 --square 0.06 --out calib.json
   coldpick calib check calib.json --images fresh_boards/ --board 9x6 --square 0.06
+  coldpick calib locate-bench --scenes 40 --json locate.json --plot locate.png
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ import numpy as np
 from calib.board import KINDS, BoardSpec
 from calib.calibfile import DEFAULT_SIM_CALIB, load
 from calib.errors import CalibrationError
+from calib.sim_rig import RIGS
 
 log = logging.getLogger("coldpick.calib")
 
@@ -80,7 +83,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("from-sim", help="write the synthetic rig's exact calibration")
     p.add_argument("--out", default=str(DEFAULT_SIM_CALIB), help=f"default: {DEFAULT_SIM_CALIB.name} in the package")
 
+    p = sub.add_parser("locate-bench", help="localization error of the locate stage on synthetic scenes",
+                       description="Rectify and locate cartons in fresh sim scenes; compare each located face "
+                                   "centre with the sim's exact one, per world axis and distance band.",
+                       epilog="examples:\n"
+                              "  coldpick calib locate-bench --scenes 40\n"
+                              "  coldpick calib locate-bench --boxes truth,model --model models/weights/"
+                              "coldpick-all-n-416.onnx --methods box\n"
+                              "  coldpick calib locate-bench --rig distorted --calib calib.json --json r.json --plot r.png",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenes", type=int, default=40, help="scenes to render (default 40)")
+    p.add_argument("--seed", type=int, default=1000, help="first scene seed (default 1000)")
+    p.add_argument("--distance", default="1.0,2.5", metavar="NEAR,FAR", help="stack distance range, m")
+    p.add_argument("--conditions", default="cold", help="sim conditions preset: ideal, clear, cold, harsh")
+    p.add_argument("--methods", default="box,sgbm", help="locate methods to compare (box, sgbm)")
+    p.add_argument("--boxes", default="truth,face",
+                   help="box sources: truth (sim visible boxes), face (true front-face outlines), model")
+    p.add_argument("--model", default="", help="ONNX model for --boxes model")
+    p.add_argument("--rig", default="zed2i", choices=RIGS, help="sim rig that renders the scenes")
+    p.add_argument("--calib", default="", help="calibration file to locate with (default: the rig's exact one)")
+    p.add_argument("--json", metavar="FILE", help="write the full report (every sample) as JSON")
+    p.add_argument("--plot", metavar="FILE", help="write error-vs-distance scatter plots (PNG; needs matplotlib)")
+
     p = sub.add_parser("sim-boards", help="render noisy checkerboard pairs from the synthetic rig")
+    p.add_argument("--rig", default="zed2i", choices=RIGS, help="sim rig (distorted: lens distortion, toe-in)")
     p.add_argument("--out", required=True, help="folder to write left/ and right/ into")
     p.add_argument("--count", type=int, default=18)
     p.add_argument("--seed", type=int, default=1)
@@ -199,11 +225,42 @@ def _cmd_from_sim(args) -> int:
     return 0
 
 
-def _cmd_sim_boards(args) -> int:
-    from sim.boards import Checkerboard, calibration_poses, render_board_pair
-    from sim.rig import StereoRig
+def _cmd_locate_bench(args) -> int:
+    from calib.locate_bench import BenchOptions, format_report, plot_report, run_bench
 
-    rig = StereoRig.zed2i()
+    options = BenchOptions(
+        scenes=args.scenes, seed=args.seed, distance_m=tuple(_floats(args.distance, 2, "--distance")),
+        conditions=args.conditions, methods=tuple(_names(args.methods)), boxes=tuple(_names(args.boxes)),
+        model=args.model, rig=args.rig, calibration=args.calib,
+    )
+    from sim.effects import Conditions
+    from sim.errors import SimError
+
+    try:
+        Conditions.preset(options.conditions)
+    except SimError as exc:
+        raise CalibrationError(f"--conditions: {exc}") from None
+    report = run_bench(options, progress=lambda i, n: log.info("scene %d/%d", i, n))
+    for line in format_report(report):
+        print(line)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot_report(report, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _names(text: str) -> list[str]:
+    return [v.strip() for v in text.split(",") if v.strip()]
+
+
+def _cmd_sim_boards(args) -> int:
+    from calib.sim_rig import sim_rig
+    from sim.boards import Checkerboard, calibration_poses, render_board_pair
+
+    rig = sim_rig(args.rig)
     board = Checkerboard(9, 6, args.square)
     out = Path(args.out)
     (out / "left").mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from edge_runtime.errors import ColdpickError
 # (name, module, one-line help). Order is the order shown by --help.
 COMMANDS: list[tuple[str, str, str]] = [
     ("run", "edge_runtime.run_cli", "the closed picking loop: camera -> detect -> locate -> pick over the serial link"),
+    ("bench", "bench.cli", "latency per stage, against peer runtimes and per model variant on this box's cores"),
     ("calib", "calib.cli", "stereo and camera-to-gantry calibration: make, check and import calibration files"),
     ("console", "console.cli", "operator console tools: hash an operator password for the users file"),
     ("deploy", "deploy.cli", "install the edge box's service, venv, config and udev rule under a root (or remove them)"),

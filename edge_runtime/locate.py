@@ -20,8 +20,9 @@ Plain faces (no print, no label in the inner part) have too little texture there
 to the whole box plus a margin, so the carton's own outline, tape and edges drive the match; if that is
 still weak, the detection is rejected with reason "low-texture".
 
-Dense disparity (method "sgbm") runs cv2.StereoSGBM on a downscaled pair and takes the median valid
-disparity inside each box: kept for comparison, `coldpick calib locate-bench` measures both.
+Dense disparity (method "sgbm") runs cv2.StereoSGBM on a downscaled pair and fits a plane to the valid
+disparities inside each box: kept for comparison, `coldpick calib locate-bench` measures both.
+A box that reaches the image border is rejected ("cut-off"): the face may go on outside the frame.
 
     locator = Locator(calibration)
     located = locator.locate(left_rect, right_rect, dets)     # located.xyz_world_m[located.ok]
@@ -40,7 +41,9 @@ from calib.calibfile import Calibration
 METHODS = ("box", "sgbm")
 _NO_PLANE = (np.nan, np.nan, np.nan)
 # Reasons a detection has no location (ok False); "ok" otherwise.
-REASONS = ("ok", "low-texture", "ambiguous", "low-confidence", "out-of-range", "too-small", "outside-image")
+# "cut-off": the box reaches the image border, so the face may continue outside it and its centre is unknown.
+REASONS = ("ok", "low-texture", "ambiguous", "low-confidence", "out-of-range", "too-small", "outside-image",
+           "cut-off")
 
 
 @dataclass(frozen=True)
@@ -166,6 +169,8 @@ class Locator:
         cx, cy, bw, bh = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
         if cx < 0 or cx >= w or cy < 0 or cy >= h:
             return _NO_PLANE, 0.0, "outside-image"
+        if _cut_off(xyxy, w, h):
+            return _NO_PLANE, 0.0, "cut-off"
         inner = _clip_box((cx - self.inner_frac * bw / 2, cy - self.inner_frac * bh / 2,
                            cx + self.inner_frac * bw / 2, cy + self.inner_frac * bh / 2), w, h)
         if inner is None:
@@ -263,6 +268,8 @@ class Locator:
         s = self.sgbm_scale
         h, w = dmap.shape
         x0, y0, x1, y1 = xyxy
+        if _cut_off(xyxy, w / s, h / s):
+            return _NO_PLANE, 0.0, "cut-off"
         cx, cy, bw, bh = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
         inner = _clip_box(tuple(v * s for v in (cx - self.inner_frac * bw / 2, cy - self.inner_frac * bh / 2,
                                                 cx + self.inner_frac * bw / 2, cy + self.inner_frac * bh / 2)), w, h)
@@ -297,6 +304,12 @@ def _pyramid(gray: np.ndarray, levels: int = 4) -> list[np.ndarray]:
     for _ in range(levels - 1):
         out.append(cv2.pyrDown(out[-1]))
     return out
+
+
+def _cut_off(xyxy, w: float, h: float, edge_px: float = 1.0) -> bool:
+    """True when the box reaches the image border: the face may go on outside, so its centre is unknown."""
+    x0, y0, x1, y1 = xyxy
+    return bool(x0 <= edge_px - 0.5 or y0 <= edge_px - 0.5 or x1 >= w - 0.5 - edge_px or y1 >= h - 0.5 - edge_px)
 
 
 def _clip_box(box, w: int, h: int) -> tuple[int, int, int, int] | None:

@@ -6,20 +6,12 @@ import pytest
 
 from calib.board import BoardSpec
 from calib.errors import CalibrationError
+from calib.sim_rig import sim_rig
 from calib.stereo import StereoOptions, calibrate_stereo
 from sim.boards import CharucoBoard, Checkerboard, calibration_poses, render_board_pair
-from sim.rig import StereoRig
 
 # A ZED-like rig that is NOT ideal: barrel distortion, a slight toe-in and a small vertical offset.
-RIG = StereoRig(
-    image_size=(1280, 720),
-    K_left=np.array([[702.0, 0, 641.0], [0, 701.0, 357.5], [0, 0, 1]]),
-    D_left=np.array([-0.06, 0.025, 0.0, 0.0, 0.0]),
-    K_right=np.array([[699.0, 0, 637.0], [0, 698.5, 361.0], [0, 0, 1]]),
-    D_right=np.array([-0.055, 0.022, 0.0, 0.0, 0.0]),
-    R=cv2.Rodrigues(np.array([0.001, -0.003, 0.0005]))[0],
-    T=np.array([-0.1199, 0.0004, 0.0003]),
-)
+RIG = sim_rig("distorted")
 CHECKER = Checkerboard(9, 6, 0.06)
 CHECKER_SPEC = BoardSpec("checkerboard", 9, 6, 0.06)
 

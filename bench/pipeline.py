@@ -1,0 +1,213 @@
+"""The edge loop's per-frame path, timed stage by stage: capture, rectify, letterbox, infer, nms, locate, plan, link.
+
+The parts are the loop's own, built the way `coldpick run` builds them (run_cli.build_perception: the
+Detector with its warm-up, the Rectifier and Locator from the calibration file; the host link to the
+firmware emulator over a real pty). Per frame, after the planner has chosen a carton, the link stage sends
+the pick's first command (MOVE_TO the travel point above it; GET_STATUS when nothing is pickable) and waits
+for its ACK. End-to-end is from asking the capture for a frame to that ACK. The emulator runs its mechanics
+1000x fast, and the wait for the motion to finish is outside every timed span, so the next frame's command
+is never refused as BUSY.
+
+With `overlap`, a second thread captures and rectifies frame k+1 while the main thread runs frame k; the
+latency of a frame then also counts the time it waited for the main thread.
+
+    stages = build_stages(model_path, threads=2)
+    run = run_frames(stages, replay_capture(frames), n_frames=100)
+    run.stage_ms["infer"], run.e2e_ms, run.fps
+    stages.close()
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edge_runtime.capture import Capture, StereoFrame
+from edge_runtime.config import Config, load_config
+from edge_runtime.loop import Perception
+from edge_runtime.plan import Picker, choose_target, to_um
+from firmware_protocol.errors import CommandFailed
+
+STAGES = ("capture", "rectify", "letterbox", "infer", "nms", "locate", "plan", "link")
+EMULATOR_TIME_SCALE = 1000.0
+MOTION_WAIT_S = 5.0
+
+
+@dataclass
+class Stages:
+    """The loop's parts for one model: perception (rectify, detect, locate), the link and the planner."""
+
+    config: Config
+    perception: Perception
+    link: Any
+    picker: Picker
+    open_s: dict[str, float] = field(default_factory=dict)  # how long each part took to open
+
+    def close(self) -> None:
+        """Close the link (and its emulator)."""
+        self.link.close()
+
+
+def bench_config(model_path: Path, threads: int, calibration: Path | None = None) -> Config:
+    """The embedded default config with the model, its thread count and optionally a calibration file."""
+    overrides: dict[str, Any] = {"model.path": str(model_path), "model.threads": threads}
+    if calibration is not None:
+        overrides["stereo.calibration"] = str(calibration)
+    return load_config(None, overrides)
+
+
+def build_stages(model_path: Path, threads: int = 2, calibration: Path | None = None) -> Stages:
+    """Open the model, the calibration and an emulator link as `coldpick run` does, and home the gantry."""
+    from edge_runtime.run_cli import build_perception
+    from firmware_protocol.emulator import EmulatorOptions
+    from firmware_protocol.link import open_link
+
+    config = bench_config(model_path, threads, calibration)
+    t0 = time.monotonic()
+    perception = build_perception(config)
+    t1 = time.monotonic()
+    link = open_link("emu", emulator_options=EmulatorOptions(time_scale=EMULATOR_TIME_SCALE),
+                     ack_timeout_s=config.link.ack_timeout_s, max_tries=config.link.max_tries)
+    t2 = time.monotonic()
+    picker = Picker(link, config.planner, config.workspace)
+    picker.home()
+    return Stages(config, perception, link, picker,
+                  {"model_and_calibration": t1 - t0, "link_handshake": t2 - t1, "home": time.monotonic() - t2})
+
+
+@dataclass
+class Run:
+    """Per-frame timings of one run, in milliseconds, and what the frames held."""
+
+    stage_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
+    e2e_ms: list[float] = field(default_factory=list)
+    wall_s: float = 0.0  # timed wall time (motion waits excluded)
+    detections: int = 0
+    located: int = 0
+    moves: int = 0
+    refused: int = 0  # commands the MCU refused (counted, never hidden)
+    overlap: bool = False
+
+    @property
+    def frames(self) -> int:
+        return len(self.e2e_ms)
+
+    @property
+    def fps(self) -> float:
+        return self.frames / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def _capture(capture: Capture, stages: Stages) -> tuple[StereoFrame, np.ndarray, np.ndarray, float, dict]:
+    t0 = time.monotonic()
+    frame = capture.next_frame(timeout_s=stages.config.source.read_timeout_s)
+    t1 = time.monotonic()
+    left_rect, right_rect = stages.perception.rectifier.rectify(frame.left, frame.right)
+    t2 = time.monotonic()
+    return frame, left_rect, right_rect, t0, {"capture": (t1 - t0) * 1e3, "rectify": (t2 - t1) * 1e3}
+
+
+def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dict, run: Run) -> float | None:
+    """detect -> locate -> plan -> link for one rectified pair; returns the motion seq to wait for."""
+    p, m = stages.perception, stages.config.model
+    dets, timing = p.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
+                                     max_det=m.max_det)
+    ms.update(letterbox=timing.letterbox_ms, infer=timing.infer_ms, nms=timing.nms_ms)
+    t0 = time.monotonic()
+    located = p.locator.locate(left_rect, right_rect, dets)
+    t1 = time.monotonic()
+    tool = stages.picker.tool_world_m()
+    choice = choose_target(located.xyz_world_m, located.confidence, located.ok, tool, stages.config.planner,
+                           stages.config.workspace)
+    t2 = time.monotonic()
+    seq = None
+    try:
+        if choice.target is not None:
+            face = choice.target.face_world_m
+            seq = stages.link.move_to(*to_um((face[0], choice.target.travel_y_m, face[2])),
+                                      int(round(stages.config.planner.travel_speed_m_s * 1e6)))
+            run.moves += 1
+        else:
+            stages.link.get_status()
+    except CommandFailed:
+        run.refused += 1
+    t3 = time.monotonic()
+    ms.update(locate=(t1 - t0) * 1e3, plan=(t2 - t1) * 1e3, link=(t3 - t2) * 1e3)
+    run.detections += len(dets)
+    run.located += int(np.asarray(located.ok).sum())
+    return seq
+
+
+def _record(run: Run, ms: dict, t_start: float) -> None:
+    run.e2e_ms.append((time.monotonic() - t_start) * 1e3)
+    for name in STAGES:
+        run.stage_ms[name].append(ms[name])
+
+
+def _wait_motion(stages: Stages, seq: int | None) -> float:
+    """Let the (fast) emulated motion finish, outside the timed spans; returns the seconds it took."""
+    if seq is None:
+        return 0.0
+    t0 = time.monotonic()
+    stages.link.wait_motion_done(timeout_s=MOTION_WAIT_S, seq=seq, check=False)
+    return time.monotonic() - t0
+
+
+def run_frames(stages: Stages, capture: Capture, n_frames: int, overlap: bool = False) -> Run:
+    """Process n_frames frames one after another (or with capture+rectify in a second thread)."""
+    run = Run(overlap=overlap)
+    if overlap:
+        return _run_overlapped(stages, capture, n_frames, run)
+    untimed = 0.0
+    t_begin = time.monotonic()
+    for _ in range(n_frames):
+        _frame, left_rect, right_rect, t_start, ms = _capture(capture, stages)
+        seq = _rest(stages, left_rect, right_rect, ms, run)
+        _record(run, ms, t_start)
+        untimed += _wait_motion(stages, seq)
+    run.wall_s = time.monotonic() - t_begin - untimed
+    return run
+
+
+def _run_overlapped(stages: Stages, capture: Capture, n_frames: int, run: Run) -> Run:
+    ready: queue.Queue = queue.Queue(maxsize=1)
+    stop = threading.Event()
+    failure: list[BaseException] = []
+
+    def producer() -> None:
+        try:
+            for _ in range(n_frames):
+                item = _capture(capture, stages)
+                while not stop.is_set():
+                    try:
+                        ready.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+        except BaseException as exc:  # handed to the main thread, which re-raises it
+            failure.append(exc)
+            ready.put(None)
+
+    thread = threading.Thread(target=producer, name="bench-prefetch", daemon=True)
+    untimed = 0.0
+    t_begin = time.monotonic()
+    thread.start()
+    try:
+        for _ in range(n_frames):
+            item = ready.get()
+            if item is None:
+                raise failure[0]
+            _frame, left_rect, right_rect, t_start, ms = item
+            seq = _rest(stages, left_rect, right_rect, ms, run)
+            _record(run, ms, t_start)
+            untimed += _wait_motion(stages, seq)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+    run.wall_s = time.monotonic() - t_begin - untimed
+    return run

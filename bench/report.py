@@ -1,0 +1,309 @@
+"""The bench report: bench.json (everything measured), two PNGs and the Markdown page built from them.
+
+    write_report(result, Path("docs/benchmarks"), markdown=Path("docs/benchmarks.md"))
+    # docs/benchmarks/bench.json, stages.png (latency histogram per stage), variants.png (variant bar chart)
+
+The PNGs need matplotlib (the export extra); without it the JSON and Markdown are still written and the
+page says the figures were skipped. `coldpick bench --render docs/benchmarks/bench.json` rebuilds the page
+and figures from a saved JSON without measuring again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from bench.pipeline import STAGES
+
+PAPER_RTX3060_MS = 31.6  # Wei et al. 2023: 31.6 FPS for the full system on an RTX 3060, i.e. ~31.6 ms a frame
+REGENERATE = ("coldpick bench --build-variants --weights models/weights/coldpick-all-n-416.pt "
+              "--report docs/benchmarks --markdown docs/benchmarks.md")
+
+
+def write_report(result: dict[str, Any], out_dir: Path, markdown: Path | None = None) -> list[Path]:
+    """Write bench.json, the PNGs and (if asked) the Markdown page; returns the files written."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [out_dir / "bench.json"]
+    (out_dir / "bench.json").write_text(json.dumps(result, indent=1))
+    figures = _figures(result, out_dir)
+    written += figures
+    if markdown is not None:
+        markdown.parent.mkdir(parents=True, exist_ok=True)
+        markdown.write_text(render_markdown(result, out_dir, markdown, figures))
+        written.append(markdown)
+    return written
+
+
+def _figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ModuleNotFoundError:
+        return []
+    paths = [_stage_histograms(plt, result, out_dir / "stages.png")]
+    if result.get("variants"):
+        paths.append(_variant_bars(plt, result, out_dir / "variants.png"))
+    return paths
+
+
+def _stage_histograms(plt, result: dict[str, Any], path: Path) -> Path:
+    loop = result["loop"]
+    names = ["e2e", *STAGES]
+    fig, axes = plt.subplots(3, 3, figsize=(12, 8.5))
+    for ax, name in zip(axes.flat, names):
+        ms = loop["samples_ms"][name]
+        st = loop["e2e_ms"] if name == "e2e" else loop["stage_ms"][name]
+        ax.hist(ms, bins=40, color="#d62728" if name == "e2e" else "#1f77b4")
+        for p, style in (("p50", "-"), ("p99", "--")):
+            ax.axvline(st[p], color="black", linestyle=style, linewidth=1)
+        ax.set_title(f"{'end-to-end' if name == 'e2e' else name}: p50 {st['p50']:.2f}, p99 {st['p99']:.2f} ms",
+                     fontsize=10)
+        ax.set_xlabel("ms per frame")
+    fig.suptitle(f"coldpick loop on {loop['model']}, {loop['frames']} frames, "
+                 f"{result['machine']['ort_threads']} threads on cores {result['machine']['cores_pinned']} "
+                 f"(solid: p50, dashed: p99)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _variant_bars(plt, result: dict[str, Any], path: Path) -> Path:
+    rows = result["variants"]
+    groups = sorted({(r["scale"], tuple(r["imgsz_hw"])) for r in rows}, key=lambda g: (g[0], g[1][0] * g[1][1]))
+    names = []
+    for r in rows:
+        if r["variant"] not in names:
+            names.append(r["variant"])
+    fig, axes = plt.subplots(1, len(groups), figsize=(3.2 * len(groups) + 1, 4.8), squeeze=False)
+    colors = {"fp32": "#1f77b4", "int8": "#ff7f0e"}
+    for ax, (scale, hw) in zip(axes[0], groups):
+        width = 0.4
+        for j, prec in enumerate(("fp32", "int8")):
+            xs, ys = [], []
+            for i, v in enumerate(names):
+                hit = [r for r in rows if (r["scale"], tuple(r["imgsz_hw"]), r["variant"], r["precision"]) ==
+                       (scale, hw, v, prec)]
+                if hit:
+                    xs.append(i + (j - 0.5) * width)
+                    ys.append(hit[0]["infer_ms"]["p50"])
+            ax.bar(xs, ys, width, color=colors[prec], label=prec.upper())
+        ax.set_xticks(range(len(names)))
+        ax.set_xticklabels(names, rotation=45, ha="right", fontsize=8)
+        ax.set_title(f"{scale} @ {hw[1]}x{hw[0]}", fontsize=10)
+        ax.set_ylabel("inference p50, ms")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].legend()
+    fig.suptitle(f"ONNX Runtime inference per variant, {result['machine']['ort_threads']} threads "
+                 f"(random-init weights: latency depends on shapes only)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _f(v: Any, nd: int = 1, unit: str = "") -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, (int, float)):
+        return f"{v:.{nd}f}{unit}"
+    return str(v)
+
+
+def _pct(a: float, b: float) -> str:
+    return f"{(a / b - 1) * 100:+.0f}%"
+
+
+def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: list[Path]) -> str:
+    """The Markdown page (links relative to where it is written)."""
+    rel = Path(os.path.relpath(out_dir, markdown.parent))
+    h, m, loop = r["headline"], r["machine"], r["loop"]
+    lines = [
+        "# Benchmarks: the edge loop on 2 CPU cores",
+        "",
+        f"Generated by `{REGENERATE}` (the `--build-variants` half needs the export extra; the timing half runs "
+        f"without torch). Raw numbers: [{rel}/bench.json]({rel}/bench.json).",
+        "",
+        f"Measured {m['date_utc']} UTC on {m['cpu']}, pinned to cores {m['cores_pinned']} "
+        f"(`sched_setaffinity`), ONNX Runtime {m['onnxruntime']} with {m['ort_threads']} intra-op threads, "
+        f"OpenCV {m['opencv']}, numpy {m['numpy']}. Load average {m['loadavg_1m_at_start']} at the start and "
+        f"{m.get('loadavg_1m_at_end', 'n/a')} at the end of the run. {m.get('note', '')}".rstrip(),
+        "",
+        "## Headline",
+        "",
+        "| figure | value |",
+        "|---|---|",
+        f"| model | `{h['model']}` |",
+        f"| end-to-end p50 / p95 / p99 | {_f(h['e2e_ms']['p50'])} / {_f(h['e2e_ms']['p95'])} / "
+        f"{_f(h['e2e_ms']['p99'])} ms |",
+        f"| bare ONNX Runtime inference p50 / p99 | {_f(h['bare_infer_ms']['p50'])} / "
+        f"{_f(h['bare_infer_ms']['p99'])} ms |",
+        f"| overhead ratio (end-to-end p50 / bare p50) | {_f(h['overhead_ratio'], 3)} |",
+        f"| sustained FPS (one frame at a time) | {_f(h['fps'])} |",
+        f"| peak RSS of the loop process | {_f(h['rss_mb'], 0, ' MB')} |",
+        f"| process start to first command | {_f(h['first_command_s'], 2, ' s')} |",
+        f"| sgemm floor (numpy float32, best of 12) | {_f(h['sgemm_gflops'])} GFLOP/s |",
+    ]
+    if "s_all_int8_640" in h:
+        s = h["s_all_int8_640"]
+        lines.append(f"| s-scale `all`, INT8, 640x640: end-to-end p50 / p99 | {_f(s['e2e_p50'])} / "
+                     f"{_f(s['e2e_p99'])} ms (paper: {PAPER_RTX3060_MS} ms a frame on an RTX 3060) |")
+    lines += ["", _stage_section(r, rel, figures), _overlap_section(r), _peer_section(r), _variant_section(r, rel,
+              figures), _ghost_section(r), _shape_section(r), _first_command_section(r), _method_section()]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _stage_section(r: dict[str, Any], rel: Path, figures: list[Path]) -> str:
+    loop = r["loop"]
+    out = ["## Per stage", "",
+           f"{loop['frames']} timed frames ({r['options']['stacks']} sim stacks x {r['options']['per_stack']} noise "
+           f"draws, replayed through the loop's Capture); {loop['detections_per_frame']} detections "
+           f"and {loop['located_per_frame']} located faces per frame; {loop['moves']} MOVE_TO commands sent, "
+           f"{loop['refused']} refused.", "",
+           "| stage | p50 ms | p95 ms | p99 ms | share of e2e p50 |", "|---|---|---|---|---|"]
+    e2e = loop["e2e_ms"]["p50"]
+    for name in STAGES:
+        s = loop["stage_ms"][name]
+        out.append(f"| {name} | {_f(s['p50'], 2)} | {_f(s['p95'], 2)} | {_f(s['p99'], 2)} | "
+                   f"{s['p50'] / e2e * 100:.1f}% |")
+    s = loop["e2e_ms"]
+    out.append(f"| **end-to-end** | **{_f(s['p50'], 2)}** | {_f(s['p95'], 2)} | {_f(s['p99'], 2)} | |")
+    if any(p.name == "stages.png" for p in figures):
+        out += ["", f"![latency histogram per stage]({rel}/stages.png)"]
+    return "\n".join(out) + "\n"
+
+
+def _overlap_section(r: dict[str, Any]) -> str:
+    if "loop_overlap" not in r:
+        return ""
+    a, b = r["loop"], r["loop_overlap"]
+    better = b["fps"] > a["fps"] * 1.05 and b["e2e_ms"]["p50"] <= a["e2e_ms"]["p50"] * 1.05
+    return "\n".join([
+        "## Capture and rectify in a second thread?", "",
+        "| mode | FPS | e2e p50 ms | e2e p99 ms | infer p50 ms |", "|---|---|---|---|---|",
+        f"| one thread (the loop as shipped) | {_f(a['fps'])} | {_f(a['e2e_ms']['p50'])} | {_f(a['e2e_ms']['p99'])} | "
+        f"{_f(a['stage_ms']['infer']['p50'])} |",
+        f"| capture+rectify overlapped | {_f(b['fps'])} | {_f(b['e2e_ms']['p50'])} | {_f(b['e2e_ms']['p99'])} | "
+        f"{_f(b['stage_ms']['infer']['p50'])} |", "",
+        ("Overlapping helps here." if better else
+         "Overlapping does not pay on 2 cores: capture and rectify are a small share of a frame, the second "
+         "thread competes with ONNX Runtime's two threads for the same cores, and a prefetched frame waits for the "
+         "main thread, so it is older when it is used. The loop stays single-threaded."), ""])
+
+
+def _peer_section(r: dict[str, Any]) -> str:
+    out = ["## Peers (same ONNX file, same frames, same run)", "",
+           "| peer | p50 ms | p99 ms | ratio | ratio means |", "|---|---|---|---|---|"]
+    for name, p in r["peers"].items():
+        if p.get("error"):
+            out.append(f"| {name} | n/a | n/a | n/a | could not run: {p['error']} |")
+            continue
+        out.append(f"| {name} | {_f(p['p50'], 2)} | {_f(p['p99'], 2)} | {_f(p['ratio'], 3)} | {p['ratio_means']} |")
+    out += ["", "bare_ort is `session.run` alone, configured as the loop's Detector: the floor. opencv_dnn is "
+            "`cv2.dnn.readNetFromONNX` + `blobFromImage` + `forward` + `NMSBoxes`. naive is the tutorial pipeline: "
+            "default `InferenceSession`, new arrays and float64 maths every frame, NMS as a Python loop.", ""]
+    return "\n".join(out)
+
+
+def _variant_section(r: dict[str, Any], rel: Path, figures: list[Path]) -> str:
+    rows = r.get("variants") or []
+    if not rows:
+        return "## Variants\n\nNot measured in this run (no variant cache; see `--build-variants`).\n"
+    by_key = {(x["variant"], x["scale"], tuple(x["imgsz_hw"]), x["precision"]): x for x in rows}
+    out = ["## Variants", "",
+           "Randomly initialised weights exported by the real exporter (latency depends on the shapes, not the "
+           f"values); INT8 is static QDQ calibrated on sim frames, Detect head in FP32. Inference only, "
+           f"{r['options']['variant_frames']} runs each after warm-up. floor = GFLOPs at sgemm speed "
+           f"({r['sgemm_gflops']['best']} GFLOP/s).", "",
+           "| variant | scale | input HxW | precision | GFLOPs | p50 ms | p99 ms | FPS | floor ms | of floor | "
+           "INT8 speed-up |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for x in rows:
+        key = (x["variant"], x["scale"], tuple(x["imgsz_hw"]))
+        speedup = ""
+        if x["precision"] == "int8" and (*key, "fp32") in by_key:
+            speedup = f"{by_key[(*key, 'fp32')]['infer_ms']['p50'] / x['infer_ms']['p50']:.2f}x"
+        out.append(f"| {x['variant']} | {x['scale']} | {x['imgsz_hw'][0]}x{x['imgsz_hw'][1]} | {x['precision']} | "
+                   f"{_f(x['gflops'], 2)} | {_f(x['infer_ms']['p50'], 1)} | {_f(x['infer_ms']['p99'], 1)} | "
+                   f"{_f(x['fps'])} | {_f(x.get('floor_ms'), 1)} | {_f(x.get('fraction_of_floor'), 2)} | {speedup} |")
+    if any(p.name == "variants.png" for p in figures):
+        out += ["", f"![inference p50 per variant]({rel}/variants.png)"]
+    return "\n".join(out) + "\n"
+
+
+def _ghost_section(r: dict[str, Any]) -> str:
+    prof = r.get("op_profile") or []
+    if not prof:
+        return ""
+    rows = {p["model"].split("-")[0]: p for p in prof}
+    out = ["## Why Ghost saves FLOPs but little time", "",
+           "ONNX Runtime's profiler, kernel time per inference grouped by kind of operation (FP32; GFLOP/s "
+           "for the convs):", ""]
+    kinds = []
+    for p in prof:
+        kinds += [k for k in p["kinds"] if k not in kinds]
+    out.append("| kind | " + " | ".join(p["model"] for p in prof) + " |")
+    out.append("|---|" + "---|" * len(prof))
+    for k in kinds:
+        cells = []
+        for p in prof:
+            c = p["kinds"].get(k)
+            cells.append("" if c is None else f"{c['ms']:.2f} ms" + (f" @ {c['gflop_per_s']:.0f} GFLOP/s"
+                                                                      if "gflop_per_s" in c else ""))
+        out.append(f"| {k} | " + " | ".join(cells) + " |")
+    out.append("| **model_run p50** | " + " | ".join(f"**{p['run_ms_p50']:.2f} ms**" for p in prof) + " |")
+    base, ghost = rows.get("base"), rows.get("ghost")
+    if base and ghost:
+        gf = {p["model"]: sum(c.get("gflop", 0) for c in p["kinds"].values()) for p in prof}
+        out += ["", f"Ghost has {_pct(gf[ghost['model']], gf[base['model']])} conv FLOPs and "
+                f"{_pct(ghost['run_ms_p50'], base['run_ms_p50'])} time against base."]
+    probe = rows.get("ghost@dw3")
+    if probe and ghost:
+        out.append(f"The 3x3 depthwise probe runs in {probe['run_ms_p50']:.2f} ms "
+                   f"({_pct(probe['run_ms_p50'], ghost['run_ms_p50'])} against the 5x5 Ghost).")
+    return "\n".join(out) + "\n"
+
+
+def _shape_section(r: dict[str, Any]) -> str:
+    rows = r.get("shapes") or []
+    if not rows:
+        return ""
+    out = ["## Input shape (trained weights)", "",
+           "A 16:9 frame letterboxed to a square input is mostly padding; a rectangular input exported with that "
+           "shape (`coldpick export --imgsz H W`) skips it. mAP from `coldpick eval` on the sim validation set.",
+           "", "| model | input HxW | precision | GFLOPs | infer p50 ms | p99 ms | mAP50 | mAP50-95 |",
+           "|---|---|---|---|---|---|---|---|"]
+    for x in sorted(rows, key=lambda x: (x["precision"], x["imgsz_hw"][0] * x["imgsz_hw"][1])):
+        out.append(f"| {x['model']} | {x['imgsz_hw'][0]}x{x['imgsz_hw'][1]} | {x['precision']} | {_f(x['gflops'], 2)} "
+                   f"| {_f(x['infer_ms']['p50'])} | {_f(x['infer_ms']['p99'])} | {_f(x.get('map50'), 3)} | "
+                   f"{_f(x.get('map50_95'), 3)} |")
+    return "\n".join(out) + "\n"
+
+
+def _first_command_section(r: dict[str, Any]) -> str:
+    fc = r.get("first_command")
+    if not fc:
+        return ""
+    out = ["## Start to first command", "",
+           "A fresh process (`python -m bench.first_command`), from the kernel's start time of the process to the "
+           "ACK of the first MOVE_TO, with the frame already in memory as a camera would hold it:", "",
+           "| part | s |", "|---|---|"]
+    out += [f"| {k.replace('_', ' ')} | {v:.3f} |" for k, v in fc["breakdown_s"].items()]
+    out += [f"| **total** | **{fc['first_command_s']:.3f}** |", "",
+            f"Peak RSS of that process after {fc['frames']} more frames: {fc['rss_mb']:.0f} MB.", ""]
+    return "\n".join(out)
+
+
+def _method_section() -> str:
+    return "\n".join([
+        "## How it is measured", "",
+        "- The loop's own parts, built as `coldpick run` builds them (bench/pipeline.py): Capture over rendered "
+        "sim frames replayed like a side-by-side camera, Rectifier, Detector (letterbox, ONNX Runtime, NMS), "
+        "Locator, the planner's target choice (with its GET_STATUS for the tool position), and the host link to "
+        "the firmware emulator over a real pty, which ACKs the pick's first MOVE_TO.",
+        "- End-to-end: from asking the capture for a frame to that ACK. Times are `time.monotonic()`.",
+        "- Warm-up frames first; every timed frame is kept (no outlier trimming).",
+        "- The emulator's mechanics run 1000x fast and waiting for a motion to end is outside the timed spans.", ""])

@@ -1,0 +1,305 @@
+"""The localization benchmark: rectify + locate on synthetic scenes against the sim's exact face centres.
+
+Each scene is a fresh stack (sim.stereo.synthesize) under fixed cold-store conditions. The boxes given to
+the locate stage come from one of three sources, in LEFT RECTIFIED pixels:
+  truth   the sim's visible box of each labelled carton: what the detector is trained to draw. It takes in
+          every visible face of the carton (a top face below the camera, a side face at a row's end),
+          and stops where something hides the carton.
+  face    the front face's own outline (its four corners projected through the rectification), clipped to
+          the image: isolates the stereo part (disparity, triangulation, T_world_cam) from the box geometry.
+  model   an ONNX detector's boxes; each is matched to the labelled carton it overlaps most (IoU >= 0.5).
+The error of a located face is its world position minus the true front-face centre (sim truth), reported
+per world axis (X along the rail, Y toward the stack, Z up) and in 3D, per camera-distance band.
+
+    report = run_bench(BenchOptions(scenes=40, boxes=("truth", "face")))
+    print("\\n".join(format_report(report)))
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from calib.calibfile import Calibration
+from calib.errors import CalibrationError
+
+BOX_SOURCES = ("truth", "face", "model")
+AXES = ("X", "Y", "Z")
+MATCH_IOU = 0.5
+
+
+@dataclass(frozen=True)
+class BenchOptions:
+    """What to run: scenes, conditions, locate methods and box sources."""
+
+    scenes: int = 40
+    seed: int = 1000  # scene seeds seed .. seed + scenes - 1 (training scenes use low seeds)
+    distance_m: tuple[float, float] = (1.0, 2.5)  # camera to the stack's front, along world Y
+    conditions: str = "cold"  # sim.effects.Conditions preset
+    methods: tuple[str, ...] = ("box", "sgbm")
+    boxes: tuple[str, ...] = ("truth", "face")
+    bands_m: tuple[float, ...] = (1.0, 1.5, 2.0, 2.5)  # band edges on the true face centre's camera z
+    model: str = ""  # ONNX model for boxes "model"
+    rig: str = "zed2i"  # sim rig rendering the scenes: calib.sim_rig.RIGS
+    calibration: str = ""  # calibration file the runtime uses (default: the rig's exact calibration)
+
+
+@dataclass
+class Sample:
+    """One box located (or not) by one method."""
+
+    method: str
+    boxes: str
+    scene_seed: int
+    carton_id: int
+    z_true_m: float
+    ok: bool
+    reason: str
+    err_world_m: list[float] = field(default_factory=lambda: [np.nan] * 3)
+
+
+def run_bench(options: BenchOptions, progress=None) -> dict:
+    """Run the benchmark; returns a JSON-ready report (options, per-sample rows, summaries, timings)."""
+    from calib.calibfile import load
+    from calib.sim_rig import sim_calibration, sim_rig
+    from edge_runtime.locate import METHODS, Locator
+    from edge_runtime.rectify import Rectifier
+    from sim.effects import Conditions
+    from sim.scene import SceneConfig
+    from sim.stereo import synthesize
+
+    for m in options.methods:
+        if m not in METHODS:
+            raise CalibrationError(f"unknown locate method {m!r}; expected one of {', '.join(METHODS)}")
+    for b in options.boxes:
+        if b not in BOX_SOURCES:
+            raise CalibrationError(f"unknown box source {b!r}; expected one of {', '.join(BOX_SOURCES)}")
+    if options.scenes < 1:
+        raise CalibrationError(f"--scenes must be at least 1, got {options.scenes}")
+    rig = sim_rig(options.rig)
+    cal = load(options.calibration, expect_image_size=rig.image_size) if options.calibration else sim_calibration(rig)
+    rectifier = Rectifier(cal)
+    locators = {m: Locator(cal, m, z_range_m=(0.5, 4.0)) for m in options.methods}
+    detector = None
+    if "model" in options.boxes:
+        from edge_runtime.detector import Detector
+
+        if not options.model:
+            raise CalibrationError("--boxes model needs --model PATH.onnx (e.g. models/weights/coldpick-all-n-416.onnx)")
+        detector = Detector(options.model, threads=2)
+        detector.warmup()
+    config = SceneConfig(distance_m=tuple(options.distance_m))
+    conditions = Conditions.preset(options.conditions)
+    samples: list[Sample] = []
+    timings: dict[str, list[float]] = {"rectify": [], "detect": [], **{f"locate_{m}": [] for m in options.methods}}
+    counts = {"scenes": 0, "labelled": 0, "detections": 0, "unmatched_detections": 0}
+    for i in range(options.scenes):
+        seed = options.seed + i
+        sample = synthesize(rig, seed, config, conditions)
+        t0 = time.monotonic()
+        left_rect, right_rect = rectifier.rectify(sample.left, sample.right)
+        timings["rectify"].append((time.monotonic() - t0) * 1e3)
+        labelled = [t for t in sample.truth if not t.left.ignore]
+        counts["scenes"] += 1
+        counts["labelled"] += len(labelled)
+        if not labelled:
+            continue
+        truth_xyxy = np.array([_raw_box_to_rect(rectifier, t.left.xyxy_px) for t in labelled])
+        z_true = np.array([t.face_centre_cam_m[2] for t in labelled])
+        centre_world = np.array([t.face_centre_world_m for t in labelled])
+        for source in options.boxes:
+            if source == "truth":
+                xyxy, which = truth_xyxy, np.arange(len(labelled))
+            elif source == "face":
+                faces = [_face_box_rect(cal, rig, sample.render.scene.carton(t.carton_id)) for t in labelled]
+                keep = np.array([f is not None for f in faces])
+                which = np.nonzero(keep)[0]
+                xyxy = np.array([f for f in faces if f is not None]).reshape(-1, 4)
+            else:
+                t0 = time.monotonic()
+                dets, _timing = detector.detect(left_rect, conf_thres=0.25, iou_thres=0.45, max_det=100)
+                timings["detect"].append((time.monotonic() - t0) * 1e3)
+                which = _match(dets[:, :4], truth_xyxy)
+                counts["detections"] += len(dets)
+                counts["unmatched_detections"] += int((which < 0).sum())
+                xyxy, which = dets[which >= 0, :4], which[which >= 0]
+            dets6 = np.column_stack([xyxy, np.ones(len(xyxy)), np.zeros(len(xyxy))]) if len(xyxy) else np.zeros((0, 6))
+            for method, locator in locators.items():
+                located = locator.locate(left_rect, right_rect, dets6)
+                if source == options.boxes[0]:
+                    timings[f"locate_{method}"].append(located.t_ms)
+                for k, j in enumerate(which):
+                    err = located.xyz_world_m[k] - centre_world[j]
+                    samples.append(Sample(method, source, seed, labelled[j].carton_id, float(z_true[j]),
+                                          bool(located.ok[k]), located.reason[k],
+                                          [float(v) for v in err] if located.ok[k] else [np.nan] * 3))
+        if progress:
+            progress(i + 1, options.scenes)
+    report = {
+        "options": asdict(options),
+        "calibration": cal.source,
+        "counts": counts,
+        "timings_ms": {k: _spread(v) for k, v in timings.items() if v},
+        "summary": summarize(samples, options),
+        "samples": [asdict(s) for s in samples],
+    }
+    return report
+
+
+def summarize(samples: list[Sample], options: BenchOptions) -> list[dict]:
+    """Per (boxes, method) and per distance band: located share, reasons, error stats per axis and 3D (cm)."""
+    out = []
+    edges = list(options.bands_m)
+    bands = [(None, None)] + list(zip(edges[:-1], edges[1:]))
+    for source in options.boxes:
+        for method in options.methods:
+            rows = [s for s in samples if s.boxes == source and s.method == method]
+            for lo, hi in bands:
+                part = [s for s in rows if lo is None or lo <= s.z_true_m < hi]
+                err = np.array([s.err_world_m for s in part if s.ok]).reshape(-1, 3) * 100.0  # cm
+                entry = {"boxes": source, "method": method,
+                         "band_m": "all" if lo is None else f"{lo:.1f}-{hi:.1f}",
+                         "n": len(part), "located": int(len(err)), "reasons": _reasons(part)}
+                if len(err):
+                    norm = np.linalg.norm(err, axis=1)
+                    entry["err3d_cm"] = _stats(norm)
+                    for a, axis in enumerate(AXES):
+                        entry[f"err{axis}_cm"] = _stats(np.abs(err[:, a]))
+                        entry[f"bias{axis}_cm"] = float(np.mean(err[:, a]))
+                out.append(entry)
+    return out
+
+
+def format_report(report: dict) -> list[str]:
+    """The report as text lines: one table row per (boxes, method, band)."""
+    o = report["options"]
+    lines = [
+        f"localization benchmark: {report['counts']['scenes']} scenes (seeds {o['seed']}..{o['seed'] + o['scenes'] - 1}), "
+        f"stack at {o['distance_m'][0]}-{o['distance_m'][1]} m, conditions '{o['conditions']}', rig {o['rig']}, "
+        f"{report['counts']['labelled']} labelled cartons",
+        f"calibration: {report['calibration']}",
+        "error = |located - true front-face centre| in world axes (X rail, Y depth, Z up), cm: mean / median / p95",
+        f"{'boxes':<6} {'method':<5} {'band m':<8} {'located':>12}  {'3D':>17}  {'X':>17}  {'Y':>17}  {'Z':>17}",
+    ]
+    for e in report["summary"]:
+        loc = f"{e['located']}/{e['n']}"
+        if "err3d_cm" in e:
+            cells = [_cell(e[k]) for k in ("err3d_cm", "errX_cm", "errY_cm", "errZ_cm")]
+        else:
+            cells = ["-"] * 4
+        lines.append(f"{e['boxes']:<6} {e['method']:<5} {e['band_m']:<8} {loc:>12}  " + "  ".join(f"{c:>17}" for c in cells))
+    for e in report["summary"]:
+        if e["band_m"] == "all" and e["reasons"]:
+            why = ", ".join(f"{k} {v}" for k, v in sorted(e["reasons"].items()))
+            lines.append(f"not located ({e['boxes']}, {e['method']}): {why}")
+    c = report["counts"]
+    if c["detections"]:
+        lines.append(f"model boxes: {c['detections']} detections, {c['unmatched_detections']} matched no labelled "
+                     f"carton (IoU < {MATCH_IOU})")
+    t = report["timings_ms"]
+    lines.append("per frame, ms (mean / p95): " + ", ".join(
+        f"{k} {v['mean']:.1f} / {v['p95']:.1f}" for k, v in t.items()))
+    lines.append("paper (Wei et al. 2023, Table 5, real rig, per-model mean position error): 1.01-1.21 cm")
+    return lines
+
+
+def plot_report(report: dict, path) -> None:
+    """Scatter of 3D error against distance, one panel per box source, a colour per method (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    o = report["options"]
+    sources = o["boxes"]
+    fig, axes = plt.subplots(1, len(sources), figsize=(5.5 * len(sources), 4.2), squeeze=False, sharey=True)
+    for ax, source in zip(axes[0], sources):
+        for method, colour in zip(o["methods"], ("tab:blue", "tab:orange")):
+            rows = [s for s in report["samples"] if s["boxes"] == source and s["method"] == method and s["ok"]]
+            z = [s["z_true_m"] for s in rows]
+            e = [100 * float(np.linalg.norm(s["err_world_m"])) for s in rows]
+            ax.scatter(z, e, s=9, alpha=0.6, color=colour, label=f"{method} (n={len(rows)})")
+        ax.axhline(0.5, color="green", lw=1, ls="--", label="target mean 0.5 cm")
+        ax.axhline(1.2, color="red", lw=1, ls=":", label="target p95 1.2 cm")
+        ax.set_title(f"boxes: {source}")
+        ax.set_xlabel("true face distance z (m)")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("3D error of the face centre (cm)")
+    fig.suptitle(f"locate on {report['counts']['scenes']} sim scenes, conditions '{o['conditions']}'")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# --- helpers ---------------------------------------------------------------------------------------
+
+def _raw_box_to_rect(rectifier, xyxy_raw_px: np.ndarray) -> np.ndarray:
+    """A raw left-image box (4,) -> the box around its outline in the left rectified image (4,)."""
+    if rectifier.identity:
+        return np.asarray(xyxy_raw_px, np.float64)
+    x0, y0, x1, y1 = xyxy_raw_px
+    t = np.linspace(0.0, 1.0, 17)
+    outline = np.concatenate([np.column_stack([x0 + t * (x1 - x0), np.full_like(t, y0)]),
+                              np.column_stack([x0 + t * (x1 - x0), np.full_like(t, y1)]),
+                              np.column_stack([np.full_like(t, x0), y0 + t * (y1 - y0)]),
+                              np.column_stack([np.full_like(t, x1), y0 + t * (y1 - y0)])])
+    rect = rectifier.raw_to_rect_px(outline, "left")
+    return np.array([*rect.min(axis=0), *rect.max(axis=0)])
+
+
+def _face_box_rect(cal: Calibration, rig, carton) -> np.ndarray | None:
+    """The carton's front-face outline in the left rectified image, clipped to it (4,), or None if outside."""
+    from sim.rig import transform_points
+
+    w, d, h = carton.size_m
+    corners_world = transform_points(carton.T_world_carton, [[sx * w / 2, -d / 2, sz * h / 2]
+                                                             for sx in (-1, 1) for sz in (-1, 1)])
+    xyz_cam = rig.world_to_cam(corners_world, "left")
+    xyz_rect = xyz_cam @ cal.rect.R1.T
+    uvw = xyz_rect @ cal.rect.P1[:, :3].T + cal.rect.P1[:, 3]
+    uv = uvw[:, :2] / uvw[:, 2:3]
+    width, height = cal.image_size
+    box = np.array([max(uv[:, 0].min(), -0.5), max(uv[:, 1].min(), -0.5),
+                    min(uv[:, 0].max(), width - 0.5), min(uv[:, 1].max(), height - 0.5)])
+    if box[2] - box[0] < 6 or box[3] - box[1] < 6:
+        return None
+    return box
+
+
+def _match(dets_xyxy: np.ndarray, truth_xyxy: np.ndarray) -> np.ndarray:
+    """For each detection, the index of the truth box it overlaps most with IoU >= MATCH_IOU, else -1."""
+    if not len(dets_xyxy) or not len(truth_xyxy):
+        return np.full(len(dets_xyxy), -1)
+    a, b = dets_xyxy[:, None, :], truth_xyxy[None, :, :]
+    iw = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]), 0, None)
+    ih = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]), 0, None)
+    inter = iw * ih
+    area = lambda x: (x[..., 2] - x[..., 0]) * (x[..., 3] - x[..., 1])  # noqa: E731
+    iou = inter / (area(a) + area(b) - inter + 1e-9)
+    best = iou.argmax(axis=1)
+    return np.where(iou[np.arange(len(best)), best] >= MATCH_IOU, best, -1)
+
+
+def _stats(values: np.ndarray) -> dict:
+    return {"mean": float(np.mean(values)), "median": float(np.median(values)), "p95": float(np.percentile(values, 95)),
+            "max": float(np.max(values))}
+
+
+def _spread(ms: list[float]) -> dict:
+    return {"mean": float(np.mean(ms)), "p95": float(np.percentile(ms, 95)), "n": len(ms)}
+
+
+def _reasons(rows: list[Sample]) -> dict:
+    out: dict[str, int] = {}
+    for s in rows:
+        if not s.ok:
+            out[s.reason] = out.get(s.reason, 0) + 1
+    return out
+
+
+def _cell(s: dict) -> str:
+    return f"{s['mean']:.2f}/{s['median']:.2f}/{s['p95']:.2f}"

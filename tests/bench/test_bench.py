@@ -1,0 +1,126 @@
+"""coldpick bench: a tiny real run (torch blocked, as on the edge box), its report, and the parts it rests on."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import floor
+from bench.cli import parse_size
+from bench.frames import SimFrame, replay_capture
+from bench.run import pin_cores, stats
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("no_torch", ROOT / "tests" / "edge_runtime" / "test_no_torch.py")
+_no_torch = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_no_torch)
+# torch blocked as on the edge box, then the CLI
+BLOCK_TORCH = _no_torch.BLOCK_TORCH + "from edge_runtime.cli import main\nraise SystemExit(main(sys.argv[1:]))\n"
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    """A variant cache with one tiny random-init model, built by the real exporter (torch side)."""
+    from bench.variants import build_one
+
+    cache = tmp_path_factory.mktemp("bench-cache")
+    build_one(cache, "base", "n", (128, 128), "fp32")
+    return cache
+
+
+@pytest.fixture(scope="module")
+def tiny_run(cache, tmp_path_factory):
+    """`coldpick bench --quick ... --json --report` on the tiny model, with torch blocked as on the edge box."""
+    out = tmp_path_factory.mktemp("bench-run")
+    model = cache / "base-n-128x128-fp32.onnx"
+    report, page = out / "report", out / "benchmarks.md"
+    cmd = [sys.executable, "-c", BLOCK_TORCH, "bench", "--model", str(model), "--quick", "--frames", "6",
+           "--cache", str(cache), "--variants", "base", "--scales", "n", "--imgsz", "128", "--precision", "fp32",
+           "--json", "--report", str(report), "--markdown", str(page)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout, model, report, page
+
+
+def test_json_headline_is_the_last_line(tiny_run):
+    stdout, _model, _report, _page = tiny_run
+    head = json.loads(stdout.strip().splitlines()[-1])
+    assert head["e2e_ms"]["p50"] <= head["e2e_ms"]["p99"]
+    assert head["overhead_ratio"] == pytest.approx(head["e2e_ms"]["p50"] / head["bare_infer_ms"]["p50"], rel=1e-2)
+    assert set(head["peers"]) == {"bare_ort", "opencv_dnn", "naive"}
+    assert all(p["p50"] > 0 and p["ratio"] > 0 for p in head["peers"].values())
+    assert head["fps"] > 0 and head["rss_mb"] > 50 and head["first_command_s"] > 0
+
+
+def test_report_has_every_stage_the_variant_row_and_the_figures(tiny_run):
+    _stdout, model, report, page = tiny_run
+    full = json.loads((report / "bench.json").read_text())
+    loop = full["loop"]
+    assert loop["frames"] == 6 and set(loop["stage_ms"]) == {
+        "capture", "rectify", "letterbox", "infer", "nms", "locate", "plan", "link"}
+    stage_sum = [sum(loop["samples_ms"][s][i] for s in loop["stage_ms"]) for i in range(6)]
+    assert all(s <= e + 0.5 for s, e in zip(stage_sum, loop["samples_ms"]["e2e"]))  # stages lie inside e2e
+    [row] = full["variants"]
+    assert row["model"] == model.name and row["gflops"] > 0 and 0 < row["fraction_of_floor"] < 2
+    assert (report / "stages.png").stat().st_size > 10_000 and (report / "variants.png").stat().st_size > 5_000
+    text = page.read_text()
+    for heading in ("## Headline", "## Per stage", "## Peers", "## Variants", "## Start to first command"):
+        assert heading in text
+    assert "(report/stages.png)" in text
+
+
+def test_render_rebuilds_the_same_page_from_the_saved_json(tiny_run, tmp_path):
+    _stdout, _model, report, page = tiny_run
+    again = page.with_name("again.md")
+    from edge_runtime.cli import main
+
+    assert main(["bench", "--render", str(report / "bench.json"), "--markdown", str(again)]) == 0
+    assert again.read_text() == page.read_text()
+
+
+def test_graph_gflops_match_the_torch_count(cache):
+    model = cache / "base-n-128x128-fp32.onnx"
+    from_metadata = floor.model_gflops(model, {"conv_gflops": "1.0"})
+    counted = floor.model_gflops(model, {})
+    manifest = json.loads((cache / "manifest.json").read_text())
+    assert from_metadata == 1.0
+    assert counted == pytest.approx(manifest[model.name]["conv_gflops"], rel=1e-3)
+
+
+def test_sgemm_floor_is_measured():
+    r = floor.sgemm_gflops(n=256, runs=3)
+    assert 0 < r["median"] <= r["best"]
+
+
+def test_replay_capture_splits_side_by_side_and_wraps():
+    sbs = np.zeros((8, 16, 3), np.uint8)
+    sbs[:, 8:] = 200
+    capture = replay_capture([SimFrame(sbs, "truth")])
+    try:
+        a, b = capture.next_frame(1.0), capture.next_frame(1.0)
+    finally:
+        capture.close()
+    assert a.left.shape == (8, 8, 3) and a.left.max() == 0 and a.right.min() == 200
+    assert b.seq == a.seq + 1 and b.truth == "truth" and a.left.flags.c_contiguous
+
+
+def test_pin_cores_and_stats():
+    before = os.sched_getaffinity(0)
+    try:
+        cores = pin_cores(1)
+        assert os.sched_getaffinity(0) == set(cores) and len(cores) == 1
+    finally:
+        os.sched_setaffinity(0, before)
+    s = stats([1.0, 2.0, 3.0, 4.0, 100.0])
+    assert s["p50"] == 3.0 and s["n"] == 5 and s["p99"] > 90
+
+
+def test_parse_size():
+    assert parse_size("416") == (416, 416) and parse_size("384x640") == (384, 640)
+    with pytest.raises(Exception, match="HxW"):
+        parse_size("big")
