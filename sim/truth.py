@@ -128,7 +128,7 @@ def _eye_truth(rig: StereoRig, carton: Carton, render: EyeRender, eye: str) -> E
         return EyeTruth(nan4, 0, 0.0, 0.0, True, centre_px, nan4)
     corners_px = rig.project(xyz_eye, eye)
     outline = np.array([*corners_px.min(0), *corners_px.max(0)])
-    hull = cv2.convexHull(corners_px.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    hull = corners_px[cv2.convexHull(corners_px.astype(np.float32), returnPoints=False).ravel()]  # float64 kept
     full_area = _area(hull)
     in_frame = _clip_to_rect(hull, -0.5, -0.5, w - 0.5, h - 0.5)
     in_frame_area = _area(in_frame) if len(in_frame) >= 3 else 0.0
