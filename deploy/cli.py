@@ -9,13 +9,19 @@
 It only does what is missing or changed: a second run prints "nothing to do". A locally edited config
 is kept (the new template goes beside it as coldpick.toml.new). On a live root (/) it then creates
 the user, reloads udev and systemd, and restarts a running service; on an image it creates the user in
-the image's /etc/passwd. `uninstall` removes all of it, including the state and logs folders.
+the image's /etc/passwd. An upgrade builds the new venv beside the old one and swaps it in only once it
+runs; the old one stays as /opt/coldpick/venv.prev. `rollback` swaps the two back (a second rollback
+redoes the upgrade). `verify` checks an installed root: every file against the sha256 the install
+recorded, the venv's files against pip's RECORDs, the config through the runtime's own loader, no torch.
+`uninstall` removes all of it, including the state and logs folders.
 
 examples:
   coldpick deploy install --root /mnt/box --dry-run              show the plan for a mounted image
   coldpick deploy install --root /mnt/box                        flash it (builds the wheel from this checkout)
   coldpick deploy install --root /mnt/box --find-links wheels/   offline: runtime wheels from a folder
-  sudo coldpick deploy install                                   on the box itself
+  sudo coldpick deploy install                                   on the box itself (also: upgrade)
+  sudo coldpick deploy rollback                                  the last upgrade broke something: go back
+  coldpick deploy verify --root /mnt/box                         before shipping an image, or after months
   sudo coldpick deploy uninstall --keep-data                     remove, but keep config, calibration, state
 """
 
@@ -24,12 +30,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from deploy.installer import Options, install, uninstall
+from deploy.errors import DeployError
+from deploy.installer import Options, install, rollback, uninstall, verify
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The deploy subcommand's flags."""
-    parser.add_argument("action", choices=["install", "uninstall"])
+    parser.add_argument("action", choices=["install", "uninstall", "rollback", "verify"])
     parser.add_argument("--root", type=Path, default=Path("/"), help="filesystem root to install into (default: /)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and change nothing")
     venv = parser.add_argument_group("the venv (install)")
@@ -61,7 +68,14 @@ def main(args: argparse.Namespace) -> int:
         hooks=not args.no_hooks,
         keep_data=args.keep_data,
     )
-    run = install if args.action == "install" else uninstall
+    if args.action == "verify":
+        problems = verify(opts, echo=print)
+        if problems:
+            raise DeployError(f"verify: {len(problems)} problem(s) under {args.root}; "
+                              "`coldpick deploy install` puts the files back")
+        print(f"verify: {args.root} is as installed")
+        return 0
+    run = {"install": install, "uninstall": uninstall, "rollback": rollback}[args.action]
     actions = run(opts, echo=print)
     if not actions:
         print(f"{args.action}: nothing to do under {args.root}")

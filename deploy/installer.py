@@ -20,6 +20,8 @@ user, once created, stays in /etc/passwd (as Debian packages leave theirs), so f
 
 from __future__ import annotations
 
+import base64
+import csv
 import hashlib
 import json
 import os
@@ -39,7 +41,10 @@ from deploy.errors import DeployError
 
 PREFIX = "opt/coldpick"
 VENV = f"{PREFIX}/venv"
-VENV_STAMP = f"{VENV}/.coldpick-install.json"
+STAMP_NAME = ".coldpick-install.json"  # inside the venv: what it was built from
+VENV_STAMP = f"{VENV}/{STAMP_NAME}"
+VENV_NEW = f"{VENV}.new"  # an upgrade is built and checked here before it replaces VENV
+VENV_PREV = f"{VENV}.prev"  # the venv an upgrade replaced: `coldpick deploy rollback` swaps it back
 MANIFEST = f"{PREFIX}/install-manifest.json"
 CONFIG = "etc/coldpick/coldpick.toml"
 UNIT = "etc/systemd/system/coldpick.service"
@@ -224,35 +229,55 @@ def _run(argv: list[str], what: str) -> str:
 
 
 def make_venv(root: Path, opts: Options, wheel: Path, stamp: dict) -> None:
-    """Create the venv afresh, install the wheel, fix its paths for the box, prove torch is absent."""
-    venv = root / VENV
-    if venv.exists():
-        shutil.rmtree(venv)
-    python = stamp["python"]
-    _run([python, "-m", "venv", str(venv)], f"create the venv with {python}")
+    """Build the venv beside the installed one, prove it runs without torch, then swap it in.
+
+    A failed build leaves the installed venv (and a running service) untouched. The venv it replaces is
+    kept as venv.prev, so `coldpick deploy rollback` can put it back.
+    """
+    staging, final = root / VENV_NEW, "/" + VENV
+    if staging.exists():
+        shutil.rmtree(staging)  # left behind by an interrupted install
+    try:
+        python = stamp["python"]
+        _run([python, "-m", "venv", str(staging)], f"create the venv with {python}")
+        venv_py = str(staging / "bin" / "python")
+        pip = [venv_py, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-input", "--no-compile"]
+        if opts.find_links:
+            pip += ["--no-index", "--find-links", str(opts.find_links)]
+        if opts.no_deps:
+            pip += ["--no-deps"]
+        _run([*pip, str(wheel)], f"install {wheel.name} into the venv")
+        relocate(staging, final)
+        # Tracebacks on the box must name /opt/coldpick/venv/..., not the staging folder or an image's mount point.
+        _run([venv_py, "-m", "compileall", "-q", "-j", "0", "-s", str(staging), "-p", final, str(staging / "lib")],
+             "byte-compile the venv (the unit's /opt is read-only)")
+        _check_venv(staging, f"the new venv /{VENV_NEW}", smoke_cli=not opts.no_deps)
+        (staging / STAMP_NAME).write_text(json.dumps(stamp, indent=1, sort_keys=True) + "\n")
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)  # a failed build leaves nothing behind
+        raise
+    _swap(root / VENV, staging, root / VENV_PREV)
+
+
+def _check_venv(venv: Path, where: str, smoke_cli: bool = True) -> None:
+    """The venv cannot import torch, and coldpick starts from it (DeployError naming `where` if not)."""
     venv_py = str(venv / "bin" / "python")
-    pip = [venv_py, "-m", "pip", "install", "--quiet", "--disable-pip-version-check", "--no-input", "--no-compile"]
-    if opts.find_links:
-        pip += ["--no-index", "--find-links", str(opts.find_links)]
-    if opts.no_deps:
-        pip += ["--no-deps"]
-    _run([*pip, str(wheel)], f"install {wheel.name} into the venv")
-    final = "/" + VENV
-    if root != Path("/"):
-        relocate(venv, final)
-    compile_cmd = [venv_py, "-m", "compileall", "-q", "-j", "0"]
-    if root != Path("/"):
-        # Tracebacks on the box must name /opt/coldpick/..., not the image's mount point.
-        compile_cmd += ["-s", str(root), "-p", "/"]
-    _run([*compile_cmd, str(venv / "lib")], "byte-compile the venv (the unit's /opt is read-only)")
     # -I: the venv's own packages only, never the current folder (which may be a checkout).
     found = _run([venv_py, "-I", "-c", "import importlib.util as u; print(u.find_spec('torch') is not None)"],
                  "check for torch")
     if found.strip() != "False":
-        raise DeployError(f"/{VENV} can import torch; the edge box venv must hold the runtime only")
-    smoke = ["-c", "import edge_runtime.errors, deploy.installer"] if opts.no_deps else ["-m", "edge_runtime.cli", "--help"]
-    _run([venv_py, "-I", *smoke], "run coldpick from the new venv")
-    (venv / ".coldpick-install.json").write_text(json.dumps(stamp, indent=1, sort_keys=True) + "\n")
+        raise DeployError(f"{where} can import torch; the edge box venv must hold the runtime only")
+    smoke = ["-m", "edge_runtime.cli", "--help"] if smoke_cli else ["-c", "import edge_runtime.errors, deploy.installer"]
+    _run([venv_py, "-I", *smoke], f"run coldpick from {where}")
+
+
+def _swap(current: Path, incoming: Path, previous: Path) -> None:
+    """Put `incoming` in place of `current`, which becomes `previous` (an older `previous` is dropped)."""
+    if current.exists():
+        if previous.exists():
+            shutil.rmtree(previous)
+        os.rename(current, previous)
+    os.rename(incoming, current)
 
 
 def relocate(venv: Path, final: str) -> None:
@@ -321,6 +346,10 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
                 created.add(part)
                 actions.append(Action("mkdir", part, "", lambda p=root / part: p.mkdir(mode=0o755, exist_ok=True)))
 
+    # The venv first: if the new one does not build or run, nothing else has changed yet.
+    if opts.venv:
+        actions += _plan_venv(opts, wheel)
+
     for rel, (data, mode) in files.items():
         state = _file_state(root, rel)
         if state != (data, mode):
@@ -356,13 +385,11 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
     elif link.is_symlink():
         actions.append(Action("remove", ENABLE_LINK, "--no-enable: not started at boot", link.unlink))
 
-    if opts.venv:
-        actions += _plan_venv(opts, wheel)
-
     new_manifest = {
         "created_dirs": sorted(created),
         "files": {**{rel: sha256(data) for rel, (data, _) in files.items()}, CONFIG: config_sha},
         "enabled": opts.enable,
+        "venv": opts.venv,
     }
     if manifest != new_manifest:
         text = (json.dumps(new_manifest, indent=1, sort_keys=True) + "\n").encode()
@@ -380,13 +407,12 @@ def _plan_venv(opts: Options, wheel: Path) -> list[Action]:
         "python": opts.python or default_python(),
         "deps": "none (--no-deps)" if opts.no_deps else (f"wheelhouse {opts.find_links}" if opts.find_links else "index"),
     }
-    try:
-        existing = json.loads((opts.root / VENV_STAMP).read_text())
-    except (OSError, ValueError):
-        existing = None
+    existing = _stamp(opts.root / VENV) or None
     if existing == stamp:
         return []
     note = f"python {stamp['python']}, {wheel.name}, runtime deps from {stamp['deps']}; never torch"
+    if existing is not None:
+        note += f"; built beside, then swapped in, the old one kept as /{VENV_PREV}"
     return [Action("venv", VENV, note, lambda: make_venv(opts.root, opts, wheel, stamp))]
 
 
@@ -444,6 +470,114 @@ def plan_uninstall(opts: Options) -> list[Action]:
     return actions
 
 
+def plan_rollback(opts: Options) -> list[Action]:
+    """Swap the venv the last upgrade replaced back in (and the upgrade out, so a second rollback redoes it)."""
+    root = opts.root
+    current, previous = root / VENV, root / VENV_PREV
+    if not (previous / "bin" / "python").exists():
+        raise DeployError(f"/{VENV_PREV}: no previous venv to roll back to (an upgrade keeps the one it replaces)")
+    if not current.is_dir():
+        raise DeployError(f"/{VENV}: no installed venv; run `coldpick deploy install` instead")
+
+    def swap_back() -> None:
+        _check_venv(previous, f"the previous venv /{VENV_PREV}", smoke_cli=_stamp(previous).get("deps") != "none (--no-deps)")
+        staging = root / VENV_NEW
+        if staging.exists():
+            shutil.rmtree(staging)
+        os.rename(current, staging)
+        os.rename(previous, current)
+        os.rename(staging, previous)
+
+    note = f"{_stamp(previous).get('wheel', '?')} back in, {_stamp(current).get('wheel', '?')} kept as /{VENV_PREV}"
+    actions = [Action("swap", VENV, note, swap_back)]
+    if root == Path("/") and opts.hooks:
+        actions.append(Action("run", "usr/bin/systemctl", "systemctl try-restart coldpick.service",
+                              lambda: _run(["systemctl", "try-restart", "coldpick.service"], "restart coldpick")))
+    return actions
+
+
+def _stamp(venv: Path) -> dict:
+    try:
+        return json.loads((venv / STAMP_NAME).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def verify(opts: Options, echo: Callable[[str], None] = print) -> list[str]:
+    """Check an installed root: files against the manifest's sha256s, the boot symlink, the config (parsed
+    and range-checked), and the venv (no torch, coldpick starts, every file as pip's RECORD hashed it).
+    Prints what it checks; returns the problems found (empty: the root is as installed)."""
+    root = opts.root
+    manifest = _read_manifest(root)
+    if not manifest:
+        raise DeployError(f"nothing installed under {root}: no /{MANIFEST}")
+    problems: list[str] = []
+    for rel, digest in sorted(manifest.get("files", {}).items()):
+        path = root / rel
+        if not path.is_file():
+            problems.append(f"missing /{rel}")
+        elif sha256(path.read_bytes()) != digest:
+            if rel == CONFIG:
+                echo(f"ok        /{rel}  (local edits)")
+            else:
+                problems.append(f"changed /{rel}: sha256 differs from the installed file")
+        else:
+            echo(f"ok        /{rel}")
+    problems += _config_problems(root / CONFIG)
+    if manifest.get("enabled"):
+        link = root / ENABLE_LINK
+        if not link.is_symlink() or os.readlink(link) != "/" + UNIT:
+            problems.append(f"/{ENABLE_LINK} is not a symlink to /{UNIT}: the service will not start at boot")
+    venv = root / VENV
+    if manifest.get("venv") or venv.exists():
+        if not (venv / "bin" / "python").exists():
+            problems.append(f"missing /{VENV}")
+        else:
+            try:
+                _check_venv(venv, f"/{VENV}", smoke_cli=_stamp(venv).get("deps") != "none (--no-deps)")
+            except DeployError as exc:
+                problems.append(str(exc))
+            files, bad = _record_problems(root, venv)
+            problems += bad
+            echo(f"ok        /{VENV}  ({files} files checked against pip's RECORDs, {len(bad)} wrong)")
+    for problem in problems:
+        echo(f"PROBLEM   {problem}")
+    return problems
+
+
+def _config_problems(path: Path) -> list[str]:
+    from edge_runtime.config import load_config
+    from edge_runtime.errors import ConfigError
+
+    if not path.is_file():
+        return []  # reported as missing above
+    try:
+        load_config(path)
+    except ConfigError as exc:
+        return [f"/{CONFIG} would stop the service (exit 78): {exc}"]
+    return []
+
+
+def _record_problems(root: Path, venv: Path) -> tuple[int, list[str]]:
+    """(files checked, problems): every file pip recorded in site-packages, hashed again."""
+    checked, problems = 0, []
+    for record in sorted(venv.glob("lib/python*/site-packages/*.dist-info/RECORD")):
+        site = record.parent.parent
+        for row in csv.reader(record.read_text().splitlines()):
+            if len(row) < 2 or not row[1] or row[0].startswith(".."):
+                continue  # RECORD itself, or a script in bin/ (its shebang is rewritten for the box)
+            algo, _, want = row[1].partition("=")
+            path = site / row[0]
+            checked += 1
+            if not path.is_file():
+                problems.append(f"missing /{path.relative_to(root)}")
+                continue
+            got = base64.urlsafe_b64encode(hashlib.new(algo, path.read_bytes()).digest()).rstrip(b"=").decode()
+            if got != want:
+                problems.append(f"changed /{path.relative_to(root)}: {algo} differs from pip's RECORD")
+    return checked, problems
+
+
 def _rmdir_if_empty(path: Path) -> None:
     try:
         path.rmdir()
@@ -470,6 +604,14 @@ def install(opts: Options, echo: Callable[[str], None] = print) -> list[Action]:
     with tempfile.TemporaryDirectory(prefix="coldpick-deploy-") as workdir:
         actions = plan_install(opts, Path(workdir))
         run_plan(actions, opts.dry_run, echo)
+    return actions
+
+
+def rollback(opts: Options, echo: Callable[[str], None] = print) -> list[Action]:
+    """Plan and (unless dry_run) apply a rollback to the previous venv; returns the plan."""
+    _check_root(opts.root)
+    actions = plan_rollback(opts)
+    run_plan(actions, opts.dry_run, echo)
     return actions
 
 

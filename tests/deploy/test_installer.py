@@ -276,3 +276,106 @@ def test_no_enable_removes_the_boot_symlink(wheel, tmp_path):
     assert [(a.verb, a.path) for a in plan][0] == ("remove", ENABLE_LINK)
     assert not (tmp_path / ENABLE_LINK).is_symlink()
     assert install(Options(root=tmp_path, venv=False, wheel=wheel, enable=False), echo=quiet) == []
+
+
+# ---- upgrades, rollback and verification ----
+
+
+def rewrite_wheel(src: Path, dst: Path, member: str, change) -> Path:
+    """A copy of the wheel `src` with one member's bytes passed through `change`."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            zout.writestr(item, change(data) if item.filename == member else data)
+    return dst
+
+
+def built_from(root: Path, rel: str) -> str:
+    return json.loads((root / rel / installer.STAMP_NAME).read_text())["wheel_content_sha256"]
+
+
+def test_upgrade_swaps_in_a_checked_venv_and_rollback_swaps_back(tmp_path, venv_opts):
+    root = tmp_path / "box"
+    root.mkdir()
+    old = venv_opts["wheel"]
+    new = rewrite_wheel(old, tmp_path / old.name, "edge_runtime/__init__.py", lambda b: b + b"\n# v2\n")
+    install(Options(root=root, **venv_opts), echo=quiet)
+    lines: list[str] = []
+    plan = install(Options(root=root, **{**venv_opts, "wheel": new}), echo=lines.append)
+    assert [a.verb for a in plan] == ["venv"] and "old one kept as /opt/coldpick/venv.prev" in lines[0]
+    assert built_from(root, VENV) == installer.wheel_digest(new)
+    assert built_from(root, installer.VENV_PREV) == installer.wheel_digest(old)
+    assert not (root / installer.VENV_NEW).exists()
+    assert b"# v2" in next((root / VENV).rglob("edge_runtime/__init__.py")).read_bytes()
+
+    assert [a.verb for a in installer.rollback(Options(root=root), echo=quiet)] == ["swap"]
+    assert built_from(root, VENV) == installer.wheel_digest(old)
+    assert built_from(root, installer.VENV_PREV) == installer.wheel_digest(new)
+    shebang = (root / VENV / "bin/coldpick").read_text().splitlines()[0]
+    assert shebang == "#!/opt/coldpick/venv/bin/python"  # the swapped-back venv still names its final path
+    subprocess.run([str(root / VENV / "bin/python"), "-I", "-c", "import edge_runtime.errors"], check=True)
+    installer.rollback(Options(root=root), echo=quiet)  # and forward again
+    assert built_from(root, VENV) == installer.wheel_digest(new)
+    assert install(Options(root=root, **{**venv_opts, "wheel": new}), echo=quiet) == []
+    uninstall(Options(root=root), echo=quiet)
+    assert list(root.iterdir()) == []
+
+
+def test_a_failed_upgrade_leaves_the_installed_venv_alone(tmp_path, venv_root, venv_opts):
+    root = tmp_path / "box"
+    shutil.copytree(venv_root / "opt", root / "opt", symlinks=True)
+    shutil.copytree(venv_root / "etc", root / "etc", symlinks=True)
+    before = snapshot(root)
+    broken = rewrite_wheel(venv_opts["wheel"], tmp_path / venv_opts["wheel"].name, "edge_runtime/errors.py",
+                           lambda b: b"raise SystemExit('this release is broken')\n" + b)
+    with pytest.raises(DeployError, match="cannot run coldpick from the new venv /opt/coldpick/venv.new"):
+        install(Options(root=root, **{**venv_opts, "wheel": broken}), echo=quiet)
+    after = snapshot(root)
+    assert not (root / installer.VENV_NEW).exists(), "the failed build was left behind"
+    after.pop("opt/coldpick"), before.pop("opt/coldpick")  # its mtime: the build came and went
+    assert after == before
+    assert installer.verify(Options(root=root), echo=quiet) == []
+    with pytest.raises(DeployError, match="no previous venv to roll back to"):
+        installer.rollback(Options(root=root), echo=quiet)
+
+
+def test_verify_passes_on_an_install_and_names_each_damage(tmp_path, venv_root):
+    lines: list[str] = []
+    assert installer.verify(Options(root=venv_root), echo=lines.append) == []
+    assert any("files checked against pip's RECORDs, 0 wrong" in line for line in lines)
+    root = tmp_path / "box"
+    shutil.copytree(venv_root / "opt", root / "opt", symlinks=True)
+    shutil.copytree(venv_root / "etc", root / "etc", symlinks=True)
+    (root / UNIT).write_text((root / UNIT).read_text().replace("ProtectHome=yes", "ProtectHome=no"))
+    (root / installer.UDEV_RULE).unlink()
+    (root / ENABLE_LINK).unlink()
+    config = root / CONFIG
+    config.write_text(config.read_text().replace("threads = 2", "threads = 0"))
+    cli = next((root / VENV).rglob("site-packages/edge_runtime/cli.py"))
+    cli.write_bytes(cli.read_bytes() + b"\n")
+    problems = installer.verify(Options(root=root), echo=quiet)
+    assert problems[:2] == [f"changed /{UNIT}: sha256 differs from the installed file",
+                            f"missing /{installer.UDEV_RULE}"]
+    assert "[model] threads" in problems[2] and "exit 78" in problems[2]
+    assert problems[3].startswith(f"/{ENABLE_LINK} is not a symlink")
+    assert problems[4] == f"changed /{cli.relative_to(root)}: sha256 differs from pip's RECORD"
+    assert len(problems) == 5
+
+
+def test_cli_verify_and_rollback_fail_in_one_line(tmp_path):
+    def deploy(*args):
+        return subprocess.run([sys.executable, "-m", "edge_runtime.cli", "deploy", *args, "--root", str(tmp_path)],
+                              capture_output=True, text=True, cwd=ROOT)
+
+    proc = deploy("verify")
+    assert proc.returncode == 2 and proc.stderr.strip() == (
+        f"coldpick deploy: error: nothing installed under {tmp_path}: no /{MANIFEST}")
+    assert deploy("install", "--no-venv").returncode == 0
+    proc = deploy("verify")
+    assert proc.returncode == 0 and proc.stdout.strip().endswith(f"verify: {tmp_path} is as installed")
+    (tmp_path / UNIT).unlink()
+    proc = deploy("verify")
+    assert proc.returncode == 2 and f"PROBLEM   missing /{UNIT}" in proc.stdout
+    assert proc.stderr.strip().startswith("coldpick deploy: error: verify: 1 problem(s)")
+    proc = deploy("rollback")
+    assert proc.returncode == 2 and "no previous venv to roll back to" in proc.stderr
