@@ -29,7 +29,7 @@ import numpy as np
 
 from edge_runtime.capture import Capture, FrameTimeout, SourceEnded, StereoFrame
 from edge_runtime.config import Config
-from edge_runtime.plan import EnvelopeError, PickOutcome, Picker, StopRequested, Target, choose_target
+from edge_runtime.plan import Choice, EnvelopeError, PickOutcome, Picker, StopRequested, Target, choose_target
 from firmware_protocol.errors import CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed
 
 log = logging.getLogger("coldpick.loop")
@@ -89,11 +89,13 @@ class PickRecord:
     """One pick as the run reports it."""
 
     n: int
-    carton: str
+    carton: str  # the carton gripped (sim truth), else the true carton nearest the located face, else det<i>
     xyz_world_m: list[float]
-    error_mm: float | None
+    error_mm: float | None  # located face centre vs that carton's true one; None without truth
     outcome: PickOutcome
     frame_age_ms: float
+    truth_known: bool = False  # the source reports ground truth (the sim)
+    aimed_at: str | None = None  # the true carton nearest the located face, when it is not the one gripped
 
 
 @dataclass
@@ -113,6 +115,7 @@ class Counters:
     picks_failed: int = 0
     grasp_retries: int = 0
     skipped_cartons: int = 0
+    wrong_carton: int = 0  # sim only: the cup gripped another carton than the one the located face is nearest
     link_faults: int = 0
     mcu_resets: int = 0
     rehomes: int = 0
@@ -219,6 +222,7 @@ class EdgeLoop:
         self.control: Any = None  # console.operator.OperatorControl: mode, system switch, manual commands
         self.report = RunReport()
         self.skipped_world_m: list[np.ndarray] = []
+        self.gripped: list[int] = []  # carton ids the emulator's cup took, in order (sim + emu only)
         self._settled_at = 0.0  # monotonic s when the last pick ended; older frames show the old stack
         self._ready_sent = False
         self._status_mark = (0.0, 0)  # (monotonic s, frames) when STATUS was last sent, for its FPS
@@ -278,8 +282,11 @@ class EdgeLoop:
         auto = self.control is None or self.control.auto_enabled
         t_plan = time.monotonic()
         tool = self._tool_world_m()
-        choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok, tool, self.config.planner,
-                               self.config.workspace, self.skipped_world_m)
+        if tool is None:  # the MCU did not answer: no pick from this frame
+            choice = Choice(target=None, candidates=len(seen.dets))
+        else:
+            choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok, tool, self.config.planner,
+                                   self.config.workspace, self.skipped_world_m)
         if not auto:
             choice.target = None
         now = time.monotonic()
@@ -311,7 +318,7 @@ class EdgeLoop:
             c.empty_frames += 1
             return None
         c.empty_frames = 0
-        return self._pick(choice.target, names[choice.target.index], err_mm[choice.target.index], age_ms)
+        return self._pick(choice.target, names[choice.target.index], age_ms, frame.truth is not None, ids, faces)
 
     def _fresh_frame(self) -> StereoFrame:
         """The newest frame taken after the last pick ended: one from during the pick shows the old stack."""
@@ -323,9 +330,11 @@ class EdgeLoop:
             self.report.counters.frames_before_settle += 1
             log.debug("frame %d was captured before the last pick ended; taking a newer one", frame.seq)
 
-    def _pick(self, target: Target, carton: str | None, error_mm: float, age_ms: float) -> PickRecord:
+    def _pick(self, target: Target, aimed_at: str | None, age_ms: float, truth_known: bool, ids: list[str],
+              faces_world_m: np.ndarray) -> PickRecord:
         c, r = self.report.counters, self.report
         t0 = time.monotonic()
+        gripped_before = len(self.gripped)
         try:
             outcome = self.picker.pick(target)
         except McuResetDetected as exc:
@@ -349,17 +358,25 @@ class EdgeLoop:
                 self.skipped_world_m.append(target.face_world_m)
         c.grasp_retries += max(0, outcome.grasps - 1)
         r.cycle_s.append(outcome.cycle_s)
-        if np.isfinite(error_mm):
-            r.pick_error_mm.append(float(error_mm))
-        record = PickRecord(
+        gripped = [f"c{g}" for g in self.gripped[gripped_before:]]
+        carton = gripped[-1] if gripped else aimed_at
+        if gripped and aimed_at is not None and aimed_at != carton:
+            c.wrong_carton += 1
+            log.warning("aimed at carton %s but gripped %s", aimed_at, carton)
+        error_mm = None
+        if carton in ids:
+            error_mm = float(np.linalg.norm(target.face_world_m - faces_world_m[ids.index(carton)]) * 1e3)
+            r.pick_error_mm.append(error_mm)
+        return PickRecord(
             n=c.picks_ok + c.picks_failed,
             carton=carton or f"det{target.index}",
             xyz_world_m=[round(float(v), 4) for v in target.face_world_m],
-            error_mm=round(float(error_mm), 2) if np.isfinite(error_mm) else None,
+            error_mm=round(error_mm, 2) if error_mm is not None else None,
             outcome=outcome,
             frame_age_ms=round(age_ms, 1),
+            truth_known=truth_known,
+            aimed_at=aimed_at if aimed_at != carton else None,
         )
-        return record
 
     def _after_reset(self, exc: McuResetDetected, t0: float) -> PickOutcome:
         """The MCU rebooted mid-cycle: count it, re-home, and report this pick as failed."""
@@ -399,14 +416,20 @@ class EdgeLoop:
             self.report.counters.link_faults += 1
             log.error("link fault while recovering: %s", exc)
 
-    def _tool_world_m(self) -> np.ndarray:
+    def _tool_world_m(self) -> np.ndarray | None:
+        """Where the tool is (3,) world m; None (counted, logged) when the MCU does not answer."""
         try:
-            return self.picker.tool_world_m()
-        except McuResetDetected as exc:
-            self.report.counters.mcu_resets += 1
-            log.warning("MCU reset between picks (%s); re-homing", exc)
-            self._home()
-            return self.picker.tool_world_m()
+            try:
+                return self.picker.tool_world_m()
+            except McuResetDetected as exc:
+                self.report.counters.mcu_resets += 1
+                log.warning("MCU reset between picks (%s); re-homing", exc)
+                self._home()
+                return self.picker.tool_world_m()
+        except LinkTimeout as exc:
+            self.report.counters.link_faults += 1
+            log.error("link fault between picks: %s", exc)
+            return None
 
     def _safe_stop(self) -> None:
         try:

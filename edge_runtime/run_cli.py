@@ -29,7 +29,9 @@ from pathlib import Path
 from typing import Any
 
 from edge_runtime.config import Config, load_config, to_toml
-from edge_runtime.loop import STAGES, EdgeLoop, Perception, PickRecord
+from edge_runtime.errors import ColdpickError
+from edge_runtime.loop import STAGES, TRUTH_MATCH_RADIUS_M, EdgeLoop, Perception, PickRecord
+from firmware_protocol.errors import ProtocolError
 
 log = logging.getLogger("coldpick.run")
 
@@ -70,7 +72,11 @@ def main(args: argparse.Namespace) -> int:
     try:
         with ExitStack() as stack:
             loop = build_loop(config, stack, stop, notifier)
-            report = loop.run(frames=args.frames, picks=args.picks, on_pick=_print_pick)
+            try:
+                report = loop.run(frames=args.frames, picks=args.picks, on_pick=_print_pick)
+            except (ColdpickError, ProtocolError):
+                print_summary(loop.report.summary())  # what was done before the link or source gave out
+                raise
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
@@ -93,11 +99,11 @@ def build_loop(config: Config, stack: ExitStack, stop: threading.Event, notifier
     perception = build_perception(config)
     link = open_link(config.link.url, **_link_options(config))
     stack.callback(link.close)
+    loop = EdgeLoop(config, capture, link, perception, stop=stop, notifier=notifier)
     scene = getattr(capture.backend, "stack", None)
     emulator = getattr(link, "emulator", None)
     if scene is not None and emulator is not None:
-        wire_sim_to_emulator(scene, emulator)
-    loop = EdgeLoop(config, capture, link, perception, stop=stop, notifier=notifier)
+        wire_sim_to_emulator(scene, emulator, loop.gripped.append)
     if config.console.enabled:
         attach_console(loop, config, stack)
     return loop
@@ -153,9 +159,15 @@ def _link_options(config: Config) -> dict[str, Any]:
     return options
 
 
-def wire_sim_to_emulator(scene: Any, emulator: Any) -> None:
-    """The emulator's vacuum builds only on a synthetic carton face, and a gripped carton leaves the stack."""
-    emulator.set_hooks(surface_probe=scene.surface_at, on_grip=lambda carton, _xyz_world_m: scene.remove(carton))
+def wire_sim_to_emulator(scene: Any, emulator: Any, on_grip: Any = None) -> None:
+    """The emulator's vacuum builds only on a synthetic carton face, and a gripped carton leaves the stack
+    (and is passed to `on_grip(carton_id)`, so the loop knows which carton it really took)."""
+    def grip(carton: int, _xyz_world_m: Any) -> None:
+        scene.remove(carton)
+        if on_grip is not None:
+            on_grip(carton)
+
+    emulator.set_hooks(surface_probe=scene.surface_at, on_grip=grip)
 
 
 def _notifier(config: Config) -> Any:
@@ -184,10 +196,15 @@ def _install_signal_handlers(stop: threading.Event, notifier: Any) -> dict[int, 
 def _print_pick(record: PickRecord) -> None:
     o = record.outcome
     x, y, z = record.xyz_world_m
-    err = f"{record.error_mm:.1f} mm" if record.error_mm is not None else "n/a (no truth)"
+    if record.error_mm is not None:
+        err = f"{record.error_mm:.1f} mm"
+    else:
+        err = (f"n/a (no true carton within {TRUTH_MATCH_RADIUS_M * 1e3:.0f} mm)" if record.truth_known
+               else "n/a (the source has no truth)")
+    aimed = f" (aimed at {record.aimed_at})" if record.aimed_at else ""
     verdict = "ok" if o.ok else f"FAILED ({o.reason})"
     retries = f", {o.grasps} grasps" if o.grasps > 1 else ""
-    print(f"pick {record.n}: carton {record.carton} at world ({x:.3f}, {y:.3f}, {z:.3f}) m, error {err}, "
+    print(f"pick {record.n}: carton {record.carton}{aimed} at world ({x:.3f}, {y:.3f}, {z:.3f}) m, error {err}, "
           f"frame age {record.frame_age_ms:.0f} ms, cycle {o.cycle_s:.2f} s{retries}: {verdict}", flush=True)
 
 
@@ -214,7 +231,7 @@ def print_summary(s: dict[str, Any]) -> None:
         f"{cap.get('reopens', 0)}, slow on-demand reads {cap.get('slow_reads', 0)}",
         f"  detections {c['detections']}, failed locates {c['failed_locates']}, low confidence {c['low_confidence']}, "
         f"outside the envelope {c['outside_envelope']}, grasp retries {c['grasp_retries']}, "
-        f"skipped cartons {c['skipped_cartons']}",
+        f"skipped cartons {c['skipped_cartons']}, gripped another carton than aimed at {c['wrong_carton']}",
         f"  link: {link.get('commands', 0)} commands, retransmits {link.get('retransmits', 0)}, timeouts "
         f"{link.get('timeouts', 0)}, NACKs {link.get('nacks', 0)}, CRC errors {link.get('crc_errors', 0)}, "
         f"dropped bytes {link.get('dropped_bytes', 0)}, RTT p50/p99 {fmt(link.get('rtt_p50_ms'))}/"
