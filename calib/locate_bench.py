@@ -6,7 +6,8 @@ the locate stage come from one of three sources, in LEFT RECTIFIED pixels:
           every visible face of the carton (a top face below the camera, a side face at a row's end),
           and stops where something hides the carton.
   face    the front face's own outline (its four corners projected through the rectification), clipped to
-          the image: isolates the stereo part (disparity, triangulation, T_world_cam) from the box geometry.
+          the image, for fronts at least 90 % visible: isolates the stereo part (disparity, triangulation,
+          T_world_cam) from the box geometry.
   model   an ONNX detector's boxes; each is matched to the labelled carton it overlaps most (IoU >= 0.5).
 The error of a located face is its world position minus the true front-face centre (sim truth), reported
 per world axis (X along the rail, Y toward the stack, Z up) and in 3D, per camera-distance band.
@@ -18,7 +19,7 @@ per world axis (X along the rail, Y toward the stack, Z up) and in 3D, per camer
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -28,6 +29,7 @@ from calib.errors import CalibrationError
 BOX_SOURCES = ("truth", "face", "model")
 AXES = ("X", "Y", "Z")
 MATCH_IOU = 0.5
+FACE_VISIBLE = 0.9  # "face" boxes: only fronts at least this visible (the rest is hidden by something)
 
 
 @dataclass(frozen=True)
@@ -57,7 +59,7 @@ class Sample:
     z_true_m: float
     ok: bool
     reason: str
-    err_world_m: list[float] = field(default_factory=lambda: [np.nan] * 3)
+    err_world_m: list[float] | None = None  # located minus true face centre, world m; None when not located
 
 
 def run_bench(options: BenchOptions, progress=None) -> dict:
@@ -94,7 +96,7 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
     conditions = Conditions.preset(options.conditions)
     samples: list[Sample] = []
     timings: dict[str, list[float]] = {"rectify": [], "detect": [], **{f"locate_{m}": [] for m in options.methods}}
-    counts = {"scenes": 0, "labelled": 0, "detections": 0, "unmatched_detections": 0}
+    counts = {"scenes": 0, "labelled": 0, "face_hidden": 0, "detections": 0, "unmatched_detections": 0}
     for i in range(options.scenes):
         seed = options.seed + i
         sample = synthesize(rig, seed, config, conditions)
@@ -113,7 +115,9 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
             if source == "truth":
                 xyxy, which = truth_xyxy, np.arange(len(labelled))
             elif source == "face":
-                faces = [_face_box_rect(cal, rig, sample.render.scene.carton(t.carton_id)) for t in labelled]
+                owner = sample.render.left.owner
+                faces = [_face_box_rect(cal, rig, sample.render.scene.carton(t.carton_id), owner) for t in labelled]
+                counts["face_hidden"] += sum(f is None for f in faces)
                 keep = np.array([f is not None for f in faces])
                 which = np.nonzero(keep)[0]
                 xyxy = np.array([f for f in faces if f is not None]).reshape(-1, 4)
@@ -134,7 +138,7 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
                     err = located.xyz_world_m[k] - centre_world[j]
                     samples.append(Sample(method, source, seed, labelled[j].carton_id, float(z_true[j]),
                                           bool(located.ok[k]), located.reason[k],
-                                          [float(v) for v in err] if located.ok[k] else [np.nan] * 3))
+                                          [float(v) for v in err] if located.ok[k] else None))
         if progress:
             progress(i + 1, options.scenes)
     report = {
@@ -152,15 +156,18 @@ def summarize(samples: list[Sample], options: BenchOptions) -> list[dict]:
     """Per (boxes, method) and per distance band: located share, reasons, error stats per axis and 3D (cm)."""
     out = []
     edges = list(options.bands_m)
-    bands = [(None, None)] + list(zip(edges[:-1], edges[1:]))
+    # "all" is the banded range (the acceptance range); faces nearer or farther get their own rows.
+    bands = [(edges[0], edges[-1])] + list(zip(edges[:-1], edges[1:])) + [(0.0, edges[0]), (edges[-1], np.inf)]
     for source in options.boxes:
         for method in options.methods:
             rows = [s for s in samples if s.boxes == source and s.method == method]
-            for lo, hi in bands:
-                part = [s for s in rows if lo is None or lo <= s.z_true_m < hi]
+            for k, (lo, hi) in enumerate(bands):
+                part = [s for s in rows if lo <= s.z_true_m < hi]
+                if k >= len(edges) and not part:
+                    continue
                 err = np.array([s.err_world_m for s in part if s.ok]).reshape(-1, 3) * 100.0  # cm
-                entry = {"boxes": source, "method": method,
-                         "band_m": "all" if lo is None else f"{lo:.1f}-{hi:.1f}",
+                name = "all" if k == 0 else (f"<{lo:.1f}" if lo == 0 else f">{lo:.1f}" if hi == np.inf else f"{lo:.1f}-{hi:.1f}")
+                entry = {"boxes": source, "method": method, "band_m": name,
                          "n": len(part), "located": int(len(err)), "reasons": _reasons(part)}
                 if len(err):
                     norm = np.linalg.norm(err, axis=1)
@@ -180,7 +187,8 @@ def format_report(report: dict) -> list[str]:
         f"stack at {o['distance_m'][0]}-{o['distance_m'][1]} m, conditions '{o['conditions']}', rig {o['rig']}, "
         f"{report['counts']['labelled']} labelled cartons",
         f"calibration: {report['calibration']}",
-        "error = |located - true front-face centre| in world axes (X rail, Y depth, Z up), cm: mean / median / p95",
+        "error = |located - true front-face centre| in world axes (X rail, Y depth, Z up), cm: mean / median / p95; "
+        f"'all' = true face distance {o['bands_m'][0]}-{o['bands_m'][-1]} m",
         f"{'boxes':<6} {'method':<5} {'band m':<8} {'located':>12}  {'3D':>17}  {'X':>17}  {'Y':>17}  {'Z':>17}",
     ]
     for e in report["summary"]:
@@ -195,6 +203,9 @@ def format_report(report: dict) -> list[str]:
             why = ", ".join(f"{k} {v}" for k, v in sorted(e["reasons"].items()))
             lines.append(f"not located ({e['boxes']}, {e['method']}): {why}")
     c = report["counts"]
+    if "face" in o["boxes"]:
+        lines.append(f"face boxes: {c['face_hidden']} of {c['labelled']} labelled cartons left out (front face "
+                     f"under {FACE_VISIBLE:.0%} visible, or under 6 px)")
     if c["detections"]:
         lines.append(f"model boxes: {c['detections']} detections, {c['unmatched_detections']} matched no labelled "
                      f"carton (IoU < {MATCH_IOU})")
@@ -251,14 +262,27 @@ def _raw_box_to_rect(rectifier, xyxy_raw_px: np.ndarray) -> np.ndarray:
     return np.array([*rect.min(axis=0), *rect.max(axis=0)])
 
 
-def _face_box_rect(cal: Calibration, rig, carton) -> np.ndarray | None:
-    """The carton's front-face outline in the left rectified image, clipped to it (4,), or None if outside."""
+def _face_box_rect(cal: Calibration, rig, carton, owner: np.ndarray | None = None) -> np.ndarray | None:
+    """The carton's front-face outline in the left rectified image, clipped to it (4,).
+
+    None when under 6 px, or when less than FACE_VISIBLE of the outline shows the carton in the left eye's
+    owner buffer (raw pixels): a face half behind something is not what the box would be measuring.
+    """
+    import cv2
+
     from sim.rig import transform_points
 
     w, d, h = carton.size_m
     corners_world = transform_points(carton.T_world_carton, [[sx * w / 2, -d / 2, sz * h / 2]
-                                                             for sx in (-1, 1) for sz in (-1, 1)])
+                                                             for sx, sz in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
     xyz_cam = rig.world_to_cam(corners_world, "left")
+    if owner is not None:
+        raw = rig.project(xyz_cam, "left")
+        mask = np.zeros(owner.shape, np.uint8)
+        cv2.fillConvexPoly(mask, np.round(raw * 16).astype(np.int32), 1, shift=4)
+        inside = mask.astype(bool)
+        if not inside.any() or float(np.mean(owner[inside] == carton.carton_id)) < FACE_VISIBLE:
+            return None
     xyz_rect = xyz_cam @ cal.rect.R1.T
     uvw = xyz_rect @ cal.rect.P1[:, :3].T + cal.rect.P1[:, 3]
     uv = uvw[:, :2] / uvw[:, 2:3]

@@ -1,0 +1,34 @@
+"""`coldpick calib locate-bench` through the real CLI: one sim scene, the report's table and JSON."""
+
+import json
+
+import numpy as np
+
+from edge_runtime.cli import main
+
+
+def test_one_scene_report(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["calib", "locate-bench", "--scenes", "1", "--seed", "1001", "--methods", "box",
+                 "--boxes", "truth,face", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "localization benchmark: 1 scenes (seeds 1001..1001)" in text
+    assert "truth  box   all" in text and "face   box   1.0-1.5" in text
+    assert "per frame, ms (mean / p95): rectify" in text and "1.01-1.21 cm" in text
+    report = json.loads(out.read_text())
+    assert report["counts"]["scenes"] == 1 and report["counts"]["labelled"] > 3
+    rows = {(e["boxes"], e["band_m"]): e for e in report["summary"] if e["method"] == "box"}
+    face = rows[("face", "all")]
+    assert face["located"] >= 3 and face["err3d_cm"]["mean"] < 1.0
+    # Each sample's error is measured against the sim's truth: located ones have one, the others none.
+    for s in report["samples"]:
+        assert (s["err_world_m"] is not None and np.all(np.isfinite(s["err_world_m"]))) == s["ok"]
+
+
+def test_bad_arguments_are_one_line_errors(capsys):
+    assert main(["calib", "locate-bench", "--scenes", "1", "--methods", "dense"]) == 2
+    assert "unknown locate method 'dense'" in capsys.readouterr().err
+    assert main(["calib", "locate-bench", "--scenes", "1", "--boxes", "model"]) == 2
+    assert "--boxes model needs --model" in capsys.readouterr().err
+    assert main(["calib", "locate-bench", "--conditions", "foggy"]) == 2
+    assert "unknown conditions preset 'foggy'" in capsys.readouterr().err

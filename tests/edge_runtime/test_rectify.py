@@ -1,0 +1,70 @@
+"""The rectify stage: row-aligned eyes from a distorted, toed-in rig; pass-through for the ideal one."""
+
+import numpy as np
+import pytest
+
+from calib.board import BoardDetector, BoardSpec
+from calib.errors import CalibrationError
+from calib.sim_rig import sim_calibration, sim_rig
+from edge_runtime.rectify import Rectifier
+from sim.boards import Checkerboard, calibration_poses, render_board_pair
+
+BOARD = Checkerboard(9, 6, 0.06)
+SPEC = BoardSpec("checkerboard", 9, 6, 0.06)
+
+
+@pytest.fixture(scope="module")
+def distorted():
+    rig = sim_rig("distorted")
+    cal = sim_calibration(rig)
+    views = [render_board_pair(rig, BOARD, pose, noise_sigma=1.0, seed=i)
+             for i, pose in enumerate(calibration_poses(rig, BOARD, n=3, seed=11))]
+    return rig, cal, Rectifier(cal), views
+
+
+def test_rectified_eyes_share_rows(distorted):
+    _rig, _cal, rectifier, views = distorted
+    assert not rectifier.identity
+    detector = BoardDetector(SPEC)
+    for view in views:
+        left, right = rectifier.rectify(view.left, view.right)
+        assert left.shape == view.left.shape and left.dtype == np.uint8
+        cl, cr = detector.detect(left), detector.detect(right)
+        assert cl is not None and cr is not None
+        dy = np.abs(cl.xy_px[:, 1] - cr.xy_px[:, 1])
+        assert dy.mean() < 0.1 and dy.max() < 0.3
+        # The raw images do not share rows: the check can fail.
+        raw_dy = np.abs(view.corners_left_px[:, 1] - view.corners_right_px[:, 1])
+        assert raw_dy.max() > 1.0
+
+
+def test_raw_to_rect_px_lands_where_the_rectified_image_shows_the_corner(distorted):
+    _rig, _cal, rectifier, views = distorted
+    view = views[0]
+    left, _right = rectifier.rectify(view.left, view.right)
+    found = BoardDetector(SPEC).detect(left)
+    mapped = rectifier.raw_to_rect_px(view.corners_left_px, "left")
+    assert np.abs(mapped - found.xy_px).max() < 0.3
+    assert rectifier.raw_to_rect_px(np.zeros((0, 2))).shape == (0, 2)
+
+
+def test_rectified_region_has_no_black_border(distorted):
+    _rig, _cal, rectifier, views = distorted
+    white = np.full_like(views[0].left, 255)
+    left, right = rectifier.rectify(white, white)
+    assert left.min() > 0 and right.min() > 0
+
+
+def test_ideal_rig_passes_frames_through():
+    rectifier = Rectifier(sim_calibration(sim_rig("zed2i")))
+    assert rectifier.identity
+    left = np.random.default_rng(0).integers(0, 255, (720, 1280, 3), dtype=np.uint8)
+    out_l, out_r = rectifier.rectify(left, left)
+    assert out_l is left and out_r is left
+
+
+def test_wrong_image_size_is_refused():
+    rectifier = Rectifier(sim_calibration())
+    small = np.zeros((480, 640, 3), np.uint8)
+    with pytest.raises(CalibrationError, match=r"1280x720 images, but the left camera images are 640x480"):
+        rectifier.rectify(small, small)
