@@ -37,11 +37,20 @@ def _timed(fn, inputs: list, n: int, warmup: int) -> list[float]:
     return out
 
 
-def bare_ort(model_path: Path, images: list[np.ndarray], n: int, warmup: int, threads: int) -> list[float]:
-    """ms per `session.run` on prepared (1, 3, H, W) inputs of the frames."""
-    det = Detector(model_path, threads=threads)
-    blobs = [to_blob(letterbox(img, det.meta.imgsz_hw, color=det.meta.letterbox_color)[0]) for img in images]
-    return _timed(det.infer, blobs, n, warmup)
+class BareOrt:
+    """`session.run` alone on prepared (1, 3, H, W) inputs of the frames; `run(n)` adds n timings to `ms`."""
+
+    def __init__(self, model_path: Path, images: list[np.ndarray], threads: int, warmup: int):
+        self.detector = Detector(model_path, threads=threads)
+        meta = self.detector.meta
+        self.blobs = [to_blob(letterbox(img, meta.imgsz_hw, color=meta.letterbox_color)[0]) for img in images]
+        self.warmup = warmup
+        self.ms: list[float] = []
+
+    def run(self, n: int) -> list[float]:
+        """Time n more inferences (the first call warms up first)."""
+        self.ms += _timed(self.detector.infer, self.blobs, n, self.warmup if not self.ms else 0)
+        return self.ms
 
 
 def opencv_dnn(model_path: Path, images: list[np.ndarray], n: int, warmup: int, threads: int,

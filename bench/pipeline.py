@@ -98,6 +98,17 @@ class Run:
     def frames(self) -> int:
         return len(self.e2e_ms)
 
+    def extend(self, other: Run) -> None:
+        """Add another run's frames to this one (runs in rounds, interleaved with other measurements)."""
+        for name in STAGES:
+            self.stage_ms[name] += other.stage_ms[name]
+        self.e2e_ms += other.e2e_ms
+        self.wall_s += other.wall_s
+        self.detections += other.detections
+        self.located += other.located
+        self.moves += other.moves
+        self.refused += other.refused
+
     @property
     def fps(self) -> float:
         return self.frames / self.wall_s if self.wall_s > 0 else 0.0

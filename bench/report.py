@@ -152,6 +152,11 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
         s = h["s_all_int8_640"]
         lines.append(f"| s-scale `all`, INT8, 640x640: end-to-end p50 / p99 | {_f(s['e2e_p50'])} / "
                      f"{_f(s['e2e_p99'])} ms (paper: {PAPER_RTX3060_MS} ms a frame on an RTX 3060) |")
+    for hw, q in (h.get("int8_vs_fp32") or {}).items():
+        change = (f", mAP50-95 {q['map50_95_fp32']:.3f} -> {q['map50_95_int8']:.3f} ({q['map50_95_change']:+.3f})"
+                  if "map50_95_change" in q else "")
+        lines.append(f"| INT8 vs FP32, trained weights at {hw} | {q['speedup']:.2f}x faster inference "
+                     f"({q['fp32_p50']:.1f} -> {q['int8_p50']:.1f} ms){change} |")
     lines += ["", _stage_section(r, rel, figures), _overlap_section(r), _peer_section(r), _variant_section(r, rel,
               figures), _ghost_section(r), _shape_section(r), _first_command_section(r), _method_section()]
     return "\n".join(lines).rstrip() + "\n"

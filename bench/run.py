@@ -24,13 +24,14 @@ import onnxruntime as ort
 
 from bench import floor, peers
 from bench.frames import render_frames, replay_capture, save_frames
-from bench.pipeline import STAGES, build_stages, run_frames
+from bench.pipeline import STAGES, Run, build_stages, run_frames
 from bench.variants import read_manifest
 from edge_runtime.detector import Detector
 
 log = logging.getLogger("coldpick.bench")
 
 PERCENTILES = (50, 95, 99)
+ROUNDS = 4  # the loop runs in this many blocks, each followed by a block of bare inference
 
 
 @dataclass
@@ -102,14 +103,12 @@ def machine(cores: list[int], threads: int) -> dict[str, Any]:
     }
 
 
-def _model_row(path: Path, threads: int, blobs_from: list[np.ndarray], n: int, warmup: int,
+def _model_row(path: Path, threads: int, images: list[np.ndarray], n: int, warmup: int,
                sgemm_best: float) -> dict[str, Any]:
-    det = Detector(path, threads=threads)
+    bare = peers.BareOrt(path, images, threads, warmup)
+    det = bare.detector
     props = dict(det.session.get_modelmeta().custom_metadata_map)
-    from edge_runtime.letterbox import letterbox, to_blob
-
-    blobs = [to_blob(letterbox(img, det.meta.imgsz_hw, color=det.meta.letterbox_color)[0]) for img in blobs_from]
-    ms = peers._timed(det.infer, blobs, n, warmup)
+    ms = bare.run(n)
     s = stats(ms)
     gflops = floor.model_gflops(path, props)
     row = {"model": path.name, "variant": det.meta.variant, "scale": det.meta.scale,
@@ -121,13 +120,20 @@ def _model_row(path: Path, threads: int, blobs_from: list[np.ndarray], n: int, w
     return row
 
 
-def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: int | None = None) -> dict:
-    """The loop's stages on `model`: warm-up frames, then timed frames; per-stage and end-to-end stats."""
+def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: int | None = None,
+             between=None, rounds: int = 1) -> dict:
+    """The loop's stages on `model`: warm-up frames, then timed frames in `rounds` blocks with `between()`
+    called after each (so a peer measured there sees the same machine load); per-stage and e2e stats."""
     stages = build_stages(model, opts.threads, opts.calibration)
     capture = replay_capture(frames)
+    n = n or opts.frames
     try:
         run_frames(stages, capture, opts.warmup, overlap=overlap)
-        run = run_frames(stages, capture, n or opts.frames, overlap=overlap)
+        run = Run(overlap=overlap)
+        for i in range(rounds):
+            run.extend(run_frames(stages, capture, n * (i + 1) // rounds - n * i // rounds, overlap=overlap))
+            if between is not None:
+                between()
     finally:
         capture.close()
         stages.close()
@@ -154,7 +160,7 @@ def first_command(model: Path, frames, threads: int, n_frames: int = 30) -> dict
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def cache_models(opts: BenchOptions) -> list[Path]:
+def cache_models(opts: BenchOptions) -> list[dict]:
     """The cached variant files that match the selection, in table order."""
     if opts.cache is None:
         return []
@@ -170,15 +176,20 @@ def cache_models(opts: BenchOptions) -> list[Path]:
     order = {v: i for i, v in enumerate(opts.variants)}
     chosen.sort(key=lambda e: (e["scale"], e["imgsz_hw"][0] * e["imgsz_hw"][1], e["precision"],
                                order[e["variant"].partition("@")[0]], e["variant"]))
-    return [opts.cache / e["name"] for e in chosen]
+    return chosen
 
 
 def shape_models(opts: BenchOptions) -> list[dict]:
-    """Cache entries exported from trained weights at other input shapes (with their mAP, if measured)."""
+    """Cache entries exported from trained weights at other input shapes (with their mAP, if measured);
+    of the weights exported, only the most recently built ones."""
     if opts.cache is None:
         return []
-    return [e for e in read_manifest(opts.cache).values()
-            if not e["weights"].startswith("random-init") and (opts.cache / e["name"]).is_file()]
+    trained = [e for e in read_manifest(opts.cache).values()
+               if not e["weights"].startswith("random-init") and (opts.cache / e["name"]).is_file()]
+    if not trained:
+        return []
+    newest = max(trained, key=lambda e: (opts.cache / e["name"]).stat().st_mtime)["weights"]
+    return [e for e in trained if e["weights"] == newest]
 
 
 def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
@@ -193,8 +204,10 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
     result["sgemm_gflops"] = floor.sgemm_gflops()
     sgemm = result["sgemm_gflops"]["best"]
 
-    progress(f"loop on {opts.model.name}: {opts.frames} frames")
-    loop = loop_run(opts.model, frames, opts)
+    progress(f"loop on {opts.model.name}: {opts.frames} frames in {ROUNDS} rounds, bare inference between")
+    bare = peers.BareOrt(opts.model, lefts, opts.threads, opts.warmup)
+    loop = loop_run(opts.model, frames, opts, between=lambda: bare.run(opts.peer_frames // ROUNDS + 1),
+                    rounds=ROUNDS)
     result["loop"] = loop
     if opts.overlap:
         progress("loop with capture+rectify overlapped in a second thread")
@@ -202,7 +215,7 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
 
     progress("peers: bare ONNX Runtime, OpenCV DNN, naive")
     peer_ms = {
-        "bare_ort": peers.bare_ort(opts.model, lefts, opts.peer_frames, opts.warmup, opts.threads),
+        "bare_ort": bare.ms,
         "opencv_dnn": _or_error(lambda: peers.opencv_dnn(opts.model, lefts, opts.peer_frames, opts.warmup,
                                                          opts.threads)),
         "naive": peers.naive(opts.model, lefts, opts.peer_frames, opts.warmup),
@@ -212,9 +225,11 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
 
     models = cache_models(opts)
     result["variants"] = []
-    for i, path in enumerate(models):
-        progress(f"variant {i + 1}/{len(models)}: {path.name}")
-        result["variants"].append(_model_row(path, opts.threads, lefts, opts.variant_frames, opts.warmup, sgemm))
+    for i, entry in enumerate(models):
+        progress(f"variant {i + 1}/{len(models)}: {entry['name']}")
+        row = _model_row(opts.cache / entry["name"], opts.threads, lefts, opts.variant_frames, opts.warmup, sgemm)
+        row["variant"] = entry["variant"]  # the metadata of a @dw3 probe names the variant it was built from
+        result["variants"].append(row)
 
     result["shapes"] = []
     for entry in shape_models(opts):
@@ -294,11 +309,30 @@ def headline(r: dict[str, Any]) -> dict[str, Any]:
     }
     if "loop_overlap" in r:
         h["overlap"] = {"e2e_p50": r["loop_overlap"]["e2e_ms"]["p50"], "fps": r["loop_overlap"]["fps"]}
+    h.update(int8_vs_fp32(r.get("shapes") or []))
     if "headline_loop" in r:
         hl = r["headline_loop"]
         h["s_all_int8_640"] = {"model": hl["model"], "e2e_p50": hl["e2e_ms"]["p50"], "e2e_p99": hl["e2e_ms"]["p99"],
                                "paper_rtx3060_ms": 31.6}
     return h
+
+
+def int8_vs_fp32(shapes: list[dict]) -> dict[str, Any]:
+    """INT8 against FP32 of the trained weights at each shape both were measured at: speed-up and mAP change."""
+    out = {}
+    for fp in (x for x in shapes if x["precision"] == "fp32"):
+        q = next((x for x in shapes if x["precision"] == "int8" and x["imgsz_hw"] == fp["imgsz_hw"]), None)
+        if q is None:
+            continue
+        key = f"{fp['imgsz_hw'][0]}x{fp['imgsz_hw'][1]}"
+        row = {"fp32_p50": fp["infer_ms"]["p50"], "int8_p50": q["infer_ms"]["p50"],
+               "speedup": round(fp["infer_ms"]["p50"] / q["infer_ms"]["p50"], 3)}
+        for m in ("map50", "map50_95"):
+            if fp.get(m) is not None and q.get(m) is not None:
+                row[f"{m}_fp32"], row[f"{m}_int8"] = fp[m], q[m]
+                row[f"{m}_change"] = round(q[m] - fp[m], 4)
+        out[key] = row
+    return {"int8_vs_fp32": out} if out else {}
 
 
 def _options_dict(opts: BenchOptions) -> dict[str, Any]:
