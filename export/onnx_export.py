@@ -15,6 +15,7 @@ and (for INT8) the agreement bound is renamed to `out`. Any failure raises and l
 from __future__ import annotations
 
 import copy
+import json
 import logging
 import time
 import warnings
@@ -204,8 +205,26 @@ def model_meta(ck: LoadedCheckpoint, imgsz_hw, stride: int, precision: str) -> M
         names=tuple(ck.config.names), stride=stride, imgsz_hw=tuple(imgsz_hw), letterbox_color=DEFAULT_COLOR,
         output_layout=OUTPUT_LAYOUT, variant=ck.config.variant, scale=ck.config.scale, dataset=ck.config.data,
         source_sha256=ck.sha256, coldpick_version=__version__, precision=precision,
-        extra={"strides": str(list(ck.model.detect.strides)), "source_format": ck.source},
+        extra={
+            "strides": json.dumps(list(ck.model.detect.strides)),
+            "anchors_px": json.dumps([list(a) for a in ck.model.spec.anchors]),
+            "box_loss": ck.model.spec.box_loss,
+            "source_format": ck.source,
+            "source_file": ck.path.name,
+            "train_imgsz": json.dumps(list(ck.config.imgsz)),
+            **({"training": training} if (training := _training_provenance(ck.extra)) else {}),
+        },
     )
+
+
+def _training_provenance(extra: dict) -> str:
+    """The checkpoint's plain-data training record (epoch, validation metrics, date) as JSON, or ''."""
+    keys = ("epoch", "metrics", "yolov5_epoch", "yolov5_date")
+    record = {k: extra[k] for k in keys if extra.get(k) is not None}
+    try:
+        return json.dumps(record, sort_keys=True, default=float) if record else ""
+    except (TypeError, ValueError):  # a metric that is not plain data: keep the rest of the metadata
+        return json.dumps({k: v for k, v in record.items() if k != "metrics"}, sort_keys=True)
 
 
 def _write_metadata(proto: onnx.ModelProto, ck: LoadedCheckpoint, imgsz_hw, stride: int, bare: bool,

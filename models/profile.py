@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from models.variants import PAPER_TABLE2
 from models.yolo import DetectionModel, build_model
 
 
@@ -23,6 +24,13 @@ class ModelProfile:
     params: int
     gflops_640: float
     box_loss: str
+    paper_row: int | None  # the Table 2 row this model is compared with (nc = 1 only), else None
+    paper_params: int | None  # that row's parameter count
+
+    @property
+    def paper_match(self) -> bool | None:
+        """True when the count equals the paper's, None when there is no paper figure to compare with."""
+        return None if self.paper_params is None else self.params == self.paper_params
 
 
 def count_params(model: nn.Module) -> int:
@@ -54,7 +62,9 @@ def conv_gflops(model: DetectionModel, imgsz: tuple[int, int] = (640, 640)) -> f
 
 
 def profile(variant: str, scale: str, nc: int = 1) -> ModelProfile:
-    """Build the model on the meta device and count it."""
+    """Build the model on the meta device and count it; the paper's figure rides along for nc = 1."""
     with torch.device("meta"):
         model = build_model(variant, scale, nc=nc)
-    return ModelProfile(variant, scale, nc, count_params(model), round(conv_gflops(model), 3), model.spec.box_loss)
+    paper = PAPER_TABLE2.get((variant, scale)) if nc == 1 else None
+    return ModelProfile(variant, scale, nc, count_params(model), round(conv_gflops(model), 3), model.spec.box_loss,
+                        paper.row if paper else None, paper.params if paper else None)

@@ -232,6 +232,28 @@ def model_spec(variant: str, scale: str) -> ModelSpec:
     )
 
 
+@dataclass(frozen=True)
+class PaperRow:
+    """One row of the paper's Table 2 (Wei et al. 2023): its ID, name and parameter count."""
+
+    row: int
+    name: str
+    params: int
+
+
+# Table 2's parameter column, keyed by the (variant, scale) it is compared with. Rows 1-4 are reproduced
+# exactly by some configuration (docs/model_variants.md); row 5 ("All", 10,714,896) matches nothing, so it
+# is shown against both P5 and P6 "all" models, with the difference.
+PAPER_TABLE2: dict[tuple[str, str], PaperRow] = {
+    ("base", "s"): PaperRow(1, "Base", 7_022_326),
+    ("ca", "s"): PaperRow(2, "CA", 7_059_694),
+    ("ghost", "s"): PaperRow(3, "Ghost", 5_810_006),
+    ("alphadiou", "s6"): PaperRow(4, "Alpha-DIoU", 12_322_312),
+    ("all", "s"): PaperRow(5, "All", 10_714_896),
+    ("all", "s6"): PaperRow(5, "All", 10_714_896),
+}
+
+
 def all_specs() -> list[ModelSpec]:
     """Every (variant, scale) in table order."""
     return [model_spec(v, s) for v in VARIANTS for s in SCALES]

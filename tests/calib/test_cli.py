@@ -79,3 +79,16 @@ def test_bad_view_argument(tmp_path, capsys, view, message):
     main(["calib", "from-sim", "--out", str(out)])
     code = main(["calib", "extrinsic", "--calib", str(out), "--view", view, "--square", "0.06"])
     assert code == 2 and message in capsys.readouterr().err
+
+
+def test_stereo_from_a_live_source_on_the_distorted_rig(tmp_path, capsys):
+    """--source collects pairs from a capture URL (here dir:, as a camera would deliver them)."""
+    boards = tmp_path / "boards"
+    assert main(["calib", "sim-boards", "--rig", "distorted", "--out", str(boards), "--count", "6", "--seed", "2"]) == 0
+    out = tmp_path / "live.json"
+    assert main(["calib", "stereo", "--source", f"dir:{boards}", "--count", "6", "--interval", "0",
+                 "--square", "0.06", "--out", str(out)]) == 0
+    assert "kept 6/6" in capsys.readouterr().out
+    cal = load(out)
+    assert abs(cal.K1[0, 0] / 702.0 - 1) < 0.005 and abs(cal.baseline_m / 0.1199 - 1) < 0.005
+    assert cal.rect.alpha < 1.0 and cal.quality["rectify_invalid_fraction"] == 0.0

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
+from bn_fixture import randomize_batchnorm  # noqa: E402
 from yolov5_fixture import write_yolov5_checkpoint  # noqa: E402
 
 from models.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
@@ -16,23 +17,10 @@ from models.errors import CheckpointError  # noqa: E402
 from models.yolo import build_model  # noqa: E402
 
 
-def _perturbed(model):
-    """Give BatchNorm non-trivial statistics so that a wrong load would change the outputs."""
-    g = torch.Generator().manual_seed(0)
-    with torch.no_grad():
-        for m in model.modules():
-            if isinstance(m, torch.nn.BatchNorm2d):
-                m.running_mean.uniform_(-0.2, 0.2, generator=g)
-                m.running_var.uniform_(0.5, 1.5, generator=g)
-                m.weight.uniform_(0.5, 1.5, generator=g)
-                m.bias.uniform_(-0.2, 0.2, generator=g)
-    return model.eval()
-
-
 @pytest.fixture(scope="module")
 def base_n():
     torch.manual_seed(0)
-    return _perturbed(build_model("base", "n", nc=1))
+    return randomize_batchnorm(build_model("base", "n", nc=1))
 
 
 def test_round_trip_keeps_config_and_outputs(tmp_path, base_n):

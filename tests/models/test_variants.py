@@ -1,5 +1,7 @@
 """The variant family: the paper's parameter counts, yolov5 state-dict names, forward shapes."""
 
+import json
+
 import pytest
 import torch
 
@@ -114,3 +116,35 @@ def test_unknown_names_are_refused():
     with pytest.raises(ValueError, match="unknown scale"):
         model_spec("base", "m")
     assert set(SCALES) == {"n", "s", "s6"}
+
+
+def test_models_json_shows_every_count_and_the_paper_comparison(capsys):
+    from edge_runtime.cli import main
+
+    assert main(["models", "--json"]) == 0
+    rows = {(r["variant"], r["scale"]): r for r in json.loads(capsys.readouterr().out)}
+    assert set(rows) == {(v, s) for v in VARIANTS for s in SCALES}
+    assert all({"variant", "scale", "nc", "params", "gflops_640"} <= set(r) and r["nc"] == 1 for r in rows.values())
+    assert {k: r["params"] for k, r in rows.items()} == {**PAPER_COUNTS, **OTHER_COUNTS}
+    assert {k for k, r in rows.items() if r["paper_match"]} == set(PAPER_COUNTS)
+    assert rows[("all", "s")]["paper_params"] == 10_714_896 and rows[("all", "s")]["paper_match"] is False
+    assert rows[("base", "n")]["paper_params"] is None
+
+
+def test_models_table_and_nc_option(capsys):
+    from edge_runtime.cli import main
+
+    assert main(["models"]) == 0
+    table = capsys.readouterr().out
+    assert "row 4: 12,322,312 (exact)" in table and "row 5: 10,714,896 (differs by" in table
+    assert main(["models", "--json", "--nc", "80"]) == 0
+    rows = {(r["variant"], r["scale"]): r for r in json.loads(capsys.readouterr().out)}
+    assert rows[("base", "s")]["params"] == 7_235_389 and rows[("base", "s")]["paper_params"] is None
+    assert main(["models", "--nc", "0"]) == 2
+    assert "--nc must be >= 1" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("scale", "published"), [("n", 4.5), ("s", 16.5), ("s6", 16.8)])
+def test_gflops_match_yolov5s_published_figures_for_80_classes(scale, published):
+    # yolov5's README lists YOLOv5n/s/s6 at 4.5/16.5/16.8 GFLOPs (640); its thop count adds BatchNorm, ~0.4 %.
+    assert profile("base", scale, nc=80).gflops_640 == pytest.approx(published, abs=0.1)
