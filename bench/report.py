@@ -15,6 +15,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from bench.pipeline import STAGES
 
 PAPER_RTX3060_MS = 31.6  # Wei et al. 2023: 31.6 FPS for the full system on an RTX 3060, i.e. ~31.6 ms a frame
@@ -42,27 +44,35 @@ def _figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        from matplotlib import ticker
     except ModuleNotFoundError:
         return []
-    paths = [_stage_histograms(plt, result, out_dir / "stages.png")]
+    paths = [_stage_histograms(plt, ticker, result, out_dir / "stages.png")]
     if result.get("variants"):
         paths.append(_variant_bars(plt, result, out_dir / "variants.png"))
     return paths
 
 
-def _stage_histograms(plt, result: dict[str, Any], path: Path) -> Path:
+def _stage_histograms(plt, ticker, result: dict[str, Any], path: Path) -> Path:
     loop = result["loop"]
     names = ["e2e", *STAGES]
     fig, axes = plt.subplots(3, 3, figsize=(12, 8.5))
     for ax, name in zip(axes.flat, names):
         ms = loop["samples_ms"][name]
         st = loop["e2e_ms"] if name == "e2e" else loop["stage_ms"][name]
-        ax.hist(ms, bins=40, color="#d62728" if name == "e2e" else "#1f77b4")
+        lo, hi = max(min(ms), 1e-3), max(max(ms), 1e-3)
+        wide = hi > lo * 10  # a long tail: log bins, or the bulk is one bar
+        ax.hist(ms, bins=np.geomspace(lo, hi * 1.0001, 40) if wide else 40,
+                color="#d62728" if name == "e2e" else "#1f77b4")
+        if wide:
+            ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(ticker.NullFormatter())
         for p, style in (("p50", "-"), ("p99", "--")):
             ax.axvline(st[p], color="black", linestyle=style, linewidth=1)
         ax.set_title(f"{'end-to-end' if name == 'e2e' else name}: p50 {st['p50']:.2f}, p99 {st['p99']:.2f} ms",
                      fontsize=10)
-        ax.set_xlabel("ms per frame")
+        ax.set_xlabel("ms per frame" + (" (log scale)" if wide else ""))
     fig.suptitle(f"coldpick loop on {loop['model']}, {loop['frames']} frames, "
                  f"{result['machine']['ort_threads']} threads on cores {result['machine']['cores_pinned']} "
                  f"(solid: p50, dashed: p99)", fontsize=11)
@@ -79,7 +89,7 @@ def _variant_bars(plt, result: dict[str, Any], path: Path) -> Path:
     for r in rows:
         if r["variant"] not in names:
             names.append(r["variant"])
-    fig, axes = plt.subplots(1, len(groups), figsize=(3.2 * len(groups) + 1, 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(groups), figsize=(max(3.2 * len(groups) + 1, 9), 4.8), squeeze=False)
     colors = {"fp32": "#1f77b4", "int8": "#ff7f0e"}
     for ax, (scale, hw) in zip(axes[0], groups):
         width = 0.4
@@ -98,8 +108,8 @@ def _variant_bars(plt, result: dict[str, Any], path: Path) -> Path:
         ax.set_ylabel("inference p50, ms")
         ax.grid(axis="y", alpha=0.3)
     axes[0][0].legend()
-    fig.suptitle(f"ONNX Runtime inference per variant, {result['machine']['ort_threads']} threads "
-                 f"(random-init weights: latency depends on shapes only)", fontsize=11)
+    fig.suptitle(f"ONNX Runtime inference p50 per variant, {result['machine']['ort_threads']} threads\n"
+                 f"(random-init weights: latency depends on the shapes only)", fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
