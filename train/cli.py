@@ -13,6 +13,9 @@ examples:
   coldpick train --data sim --epochs 30 --out runs/sim-all-n                the synthetic warehouse
   coldpick train --data scd/data.yaml --variant base --scale s --device auto --batch 32 --out runs/scd
   coldpick train --resume runs/sim-all-n/weights/last.pt                    continue an interrupted run
+  coldpick train --data sim --epochs 30 --stop-after 10 --out runs/x        a third now, --resume for the rest
+  coldpick train --data scd/data.yaml --weights models/weights/coldpick-all-n-416.pt --epochs 20 --out runs/ft
+                                                                            fine-tune the shipped model
   coldpick train --data sim --optimizer adamw --lr0 0.0015 --train-hw 256 416 --sim-train 3000 --epochs 12
 """
 
@@ -20,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 from edge_runtime.errors import require
 from models.variants import SCALES, VARIANTS
@@ -60,7 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mosaic", type=float, default=1.0, metavar="P", help="mosaic probability (default 1)")
     parser.add_argument("--val-every", type=int, default=1, metavar="N", help="validate every N epochs")
     parser.add_argument("--no-cache", action="store_true", help="read images from disk each time, not from RAM")
+    parser.add_argument("--weights", metavar="PT", help="start from these weights (fine-tune) instead of from scratch")
     parser.add_argument("--resume", metavar="LAST_PT", help="continue the run a last.pt belongs to")
+    parser.add_argument("--stop-after", type=int, metavar="N",
+                        help="train only N epochs now, then stop; --resume continues on the same schedule")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
     add_sim_arguments(parser)
 
@@ -77,7 +82,7 @@ def config_from_args(args: argparse.Namespace):
     return TrainConfig(
         data=args.data, variant=args.variant, scale=args.scale, imgsz=args.imgsz,
         train_hw=tuple(args.train_hw) if args.train_hw else None, epochs=args.epochs, batch=args.batch,
-        nbs=args.nbs, out=args.out, device=args.device, seed=args.seed, workers=args.workers,
+        nbs=args.nbs, out=args.out, device=args.device, weights=args.weights, seed=args.seed, workers=args.workers,
         cache=not args.no_cache, optimizer=args.optimizer, lr0=lr0, momentum=0.937 if sgd else 0.9,
         warmup_epochs=args.warmup_epochs, warmup_bias_lr=0.1 if sgd else 0.0, ema_tau=args.ema_tau,
         close_mosaic=args.close_mosaic, val_every=args.val_every, sim_train=args.sim_train, sim_val=args.sim_val,
@@ -95,7 +100,8 @@ def main(args: argparse.Namespace) -> int:
     if args.resume is None and not args.data:
         raise TrainError("--data is required (a YOLO data.yaml, or `sim`) unless --resume is given")
     cfg = config_from_args(args) if args.data else None
-    result = train(cfg, resume=args.resume, show_progress=not args.no_progress and sys.stderr.isatty())
+    # off a terminal the bar logs a line per 10 % of an epoch, which is what a nohup'd run's log wants
+    result = train(cfg, resume=args.resume, show_progress=not args.no_progress, stop_after=args.stop_after)
     print(f"best: {result.best} (epoch {result.best_epoch})")
     print(f"last: {result.last}")
     print(f"log:  {result.log_csv}   curves: {result.curves_png}")

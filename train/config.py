@@ -23,6 +23,7 @@ class TrainConfig:
     nbs: int = 64  # nominal batch: gradients accumulate over nbs / batch steps, weight decay scales with it
     out: str = "runs/train"
     device: str = "auto"
+    weights: str | None = None  # start from this checkpoint's weights (fine-tuning) instead of from scratch
     seed: int = 0
     workers: int = 0  # loader processes; 0 keeps augmentation in the main process (best on 2 shared cores)
     cache: bool = True  # keep resized images in RAM

@@ -89,19 +89,20 @@ def evaluate_model(model_path: str | Path, spec: DataSpec, split: str = "val", c
                    max_images: int | None = None, show_progress: bool = True) -> EvalReport:
     """Run the model over a split and measure it; writes `pr_curve.png` into out_dir when given."""
     path = Path(model_path)
-    predictor, info = open_model(path, threads, device)
-    if info["nc"] != spec.nc:
-        raise TrainError(f"--model {path} has {info['nc']} classes but {spec.yaml_path} has nc={spec.nc}")
     images = list(spec.val if split == "val" else spec.train)
     if max_images:
         images = images[:max_images]
+    labels = [read_labels(label_path(p), spec.nc) for p in images]  # a bad label fails now, not mid-run
+    predictor, info = open_model(path, threads, device)
+    if info["nc"] != spec.nc:
+        raise TrainError(f"--model {path} has {info['nc']} classes but {spec.yaml_path} has nc={spec.nc}")
     first = read_image(images[0])
     for _ in range(WARMUP_RUNS):  # allocation and kernel selection do not belong in the latency
         predictor.detect(first, MAP_CONF, MAP_IOU, MAX_DET)
     results: list[ImageResult] = []
     timings = {"letterbox": [], "infer": [], "nms": [], "total": []}
     bar = Progress(len(images), label=f"eval {path.name}", enabled=show_progress)
-    for p in images:
+    for p, labels_n in zip(images, labels):
         img = read_image(p)
         t0 = time.monotonic()
         dets, timing = predictor.detect(img, MAP_CONF, MAP_IOU, MAX_DET)
@@ -110,7 +111,7 @@ def evaluate_model(model_path: str | Path, spec: DataSpec, split: str = "val", c
         timings["infer"].append(timing.infer_ms)
         timings["nms"].append(timing.nms_ms)
         timings["total"].append(total)
-        gts = labels_to_px(read_labels(label_path(p), spec.nc), img.shape[1], img.shape[0])
+        gts = labels_to_px(labels_n, img.shape[1], img.shape[0])
         results.append(ImageResult(np.asarray(dets, np.float64).reshape(-1, 6), gts))
         bar.update()
     bar.close()

@@ -18,6 +18,8 @@ def _pyplot():
 def plot_training_curves(history: list[dict], path: Path) -> Path:
     """Box/objectness/class losses and validation mAP50, mAP50-95 against epoch."""
     plt = _pyplot()
+    from matplotlib.ticker import MaxNLocator
+
     fig, (ax_loss, ax_map) = plt.subplots(1, 2, figsize=(10, 4))
     epochs = [h["epoch"] for h in history]
     for key, label in (("box_loss", "box"), ("obj_loss", "objectness"), ("cls_loss", "class")):
@@ -31,6 +33,8 @@ def plot_training_curves(history: list[dict], path: Path) -> Path:
         if pts:
             ax_map.plot(*zip(*pts), marker="o", label=label)
     ax_map.set(xlabel="epoch", ylabel="validation", title="mAP", ylim=(0, 1))
+    for ax in (ax_loss, ax_map):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax_map.grid(alpha=0.3)
     ax_map.legend()
     fig.tight_layout()

@@ -62,8 +62,15 @@ def seed_everything(seed: int) -> None:
 
 
 
-def train(cfg: TrainConfig | None, resume: str | Path | None = None, show_progress: bool = True) -> TrainResult:
-    """Run (or resume) one training run; on resume the run's own saved config is used, cfg may be None."""
+def train(cfg: TrainConfig | None, resume: str | Path | None = None, show_progress: bool = True,
+          stop_after: int | None = None) -> TrainResult:
+    """Run (or resume) one training run; on resume the run's own saved config is used, cfg may be None.
+
+    stop_after: train at most this many epochs in this call, then return with last.pt ready for resume (the
+    schedule still spans cfg.epochs, so stop + resume gives the same weights as one uninterrupted run).
+    """
+    if stop_after is not None and stop_after < 1:
+        raise TrainError(f"--stop-after {stop_after}: must be >= 1")
     t_start = time.monotonic()
     state = None
     if resume is not None:
@@ -87,7 +94,10 @@ def train(cfg: TrainConfig | None, resume: str | Path | None = None, show_progre
     from models.checkpoint import save_checkpoint
     from models.yolo import build_model
 
-    model = build_model(cfg.variant, cfg.scale, nc=spec.nc, names=list(spec.names)).to(device)
+    model = build_model(cfg.variant, cfg.scale, nc=spec.nc, names=list(spec.names))
+    if cfg.weights and state is None:
+        _load_initial_weights(model, cfg)
+    model = model.to(device)
     loss_fn = DetectionLoss(model.detect.anchors.detach().clone(), spec.nc, model.spec.box_loss, cfg.imgsz, cfg.gains)
     opt = build_optimizer(model, cfg)
     ema = ModelEMA(model, cfg.ema_decay, cfg.ema_tau)
@@ -117,7 +127,8 @@ def train(cfg: TrainConfig | None, resume: str | Path | None = None, show_progre
             csv.DictWriter(f, CSV_FIELDS).writeheader()
     last_step = start_epoch * nb - 1
     best_path, last_path = out / "weights" / "best.pt", out / "weights" / "last.pt"
-    for epoch in range(start_epoch, cfg.epochs):
+    end_epoch = cfg.epochs if stop_after is None else min(cfg.epochs, start_epoch + stop_after)
+    for epoch in range(start_epoch, end_epoch):
         t_epoch = time.monotonic()
         closing = cfg.close_mosaic and epoch >= cfg.epochs - cfg.close_mosaic
         samples.set_epoch(epoch, mosaic=False if closing else None)
@@ -185,10 +196,17 @@ def train(cfg: TrainConfig | None, resume: str | Path | None = None, show_progre
                         extra={"epoch": epoch + 1, "metrics": _clean(row), "train_config": cfg.to_dict(),
                                "train_state": train_state})
         _write_curves(history, out / "curves.png")
+    wall = time.monotonic() - t_start
+    validated = [h for h in history if h["map50"] is not None and not math.isnan(h["map50"])]
+    if end_epoch < cfg.epochs:
+        log.info("stopped after epoch %d of %d as asked; continue with --resume %s", end_epoch, cfg.epochs,
+                 last_path)
+        best_row = max(validated, key=fitness) if validated else {"epoch": 0}
+        return TrainResult(best_path, last_path, csv_path, out / "curves.png", best_row["epoch"], _clean(best_row),
+                           wall)
     if not best_path.exists():  # no epoch was validated (cannot happen: the final epoch always is)
         raise TrainError("no validated epoch; nothing to save as best.pt")
-    best_row = max((h for h in history if not math.isnan(h["map50"])), key=fitness)
-    wall = time.monotonic() - t_start
+    best_row = max(validated, key=fitness)
     summary = {"best_epoch": best_row["epoch"], "best": _clean(best_row), "wall_s": wall, "epochs": cfg.epochs,
                "train_images": len(train_set), "val_images": len(val_set), "data": spec.tag}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -199,6 +217,21 @@ def train(cfg: TrainConfig | None, resume: str | Path | None = None, show_progre
 
 def _clean(row: dict) -> dict:
     return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+
+
+def _load_initial_weights(model, cfg: TrainConfig) -> None:
+    """Start from --weights: every tensor whose name and shape match (with another nc, the head starts fresh)."""
+    from models.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(cfg.weights)
+    if (ck.config.variant, ck.config.scale) != (cfg.variant, cfg.scale):
+        raise TrainError(f"--weights {cfg.weights} holds {ck.config.variant}-{ck.config.scale}, but "
+                         f"--variant {cfg.variant} --scale {cfg.scale} was asked for")
+    own = model.state_dict()
+    theirs = {k: v for k, v in ck.model.state_dict().items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(theirs, strict=False)
+    log.info("initial weights from %s: %d of %d tensors (dataset %s)", cfg.weights, len(theirs), len(own),
+             ck.config.data)
 
 
 def _load_resume(path: Path):
