@@ -27,6 +27,19 @@ from sim.errors import SimError
 
 log = logging.getLogger("coldpick.sim")
 
+BENCH_DOC = """Time the renderer on one core (OpenCV pinned to one thread), in CPU seconds, so the figure holds on a
+shared machine; wall time is printed beside it.
+
+  live stream   what `--source sim` delivers: the stack's clean render is cached, each frame draws new
+                sensor noise for both eyes (the issue asks for >= 15 pairs/s at 1280x720)
+  first frame   rendering both eyes of the stack; the same cost is paid once after every pick
+  fresh scene   a new random scene, both eyes, random conditions (what `sim dataset` pays per image,
+                left eye only there)
+
+example:
+  coldpick sim bench --frames 100 --scenes 5 --json /tmp/sim_bench.json
+"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="sim_command", metavar="<sim command>")
@@ -58,8 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="ideal, clear, cold, harsh, or random (sampled from the seed; default)")
     p.set_defaults(_run=_render)
 
-    p = sub.add_parser("bench", help="measure rendering speed: fresh scenes and the live (cached) stream",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("bench", help="measure rendering speed on one core: the live (cached) stream and fresh scenes",
+                       description=BENCH_DOC, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--frames", type=int, default=60, help="live frames to time (default 60)")
     p.add_argument("--scenes", type=int, default=5, help="fresh scenes to time (default 5)")
     p.add_argument("--seed", type=int, default=0)
@@ -146,44 +159,67 @@ def _render(args) -> int:
 
 
 def _bench(args) -> int:
+    import cv2
+
     from sim.live import LiveStack
     from sim.rig import StereoRig
     from sim.stereo import synthesize
 
-    rig = StereoRig.zed2i()
-    synthesize(rig, args.seed + 10_000)  # warm caches (noise tiles, fonts) outside the timing
-    t0 = time.monotonic()
-    for i in range(args.scenes):
-        synthesize(rig, args.seed + i)
-    fresh_s = (time.monotonic() - t0) / max(1, args.scenes)
-    t0 = time.monotonic()
-    stack = LiveStack(seed=args.seed)
-    first_s = time.monotonic() - t0
-    t0 = time.monotonic()
-    for _ in range(args.frames):
-        stack.frame()
-    live_s = (time.monotonic() - t0) / max(1, args.frames)
-    carton = next((t.carton_id for t in stack.truth().cartons if not t.left.ignore), None)
-    pick_s = float("nan")
-    if carton is not None:
-        t0 = time.monotonic()
-        stack.remove(carton)
-        stack.frame()
-        pick_s = time.monotonic() - t0
-    figures = {
-        "image_size": list(rig.image_size),
-        "fresh_scene_stereo_s": round(fresh_s, 4),
-        "fresh_scene_pairs_per_s": round(1.0 / fresh_s, 2),
-        "live_first_frame_s": round(first_s, 4),
-        "live_frame_s": round(live_s, 5),
-        "live_pairs_per_s": round(1.0 / live_s, 1),
-        "live_after_pick_frame_s": round(pick_s, 4),
-        "scenes": args.scenes,
-        "frames": args.frames,
-    }
-    print(f"fresh scene, both eyes, random conditions: {fresh_s * 1000:.0f} ms/pair ({1 / fresh_s:.2f} pairs/s)")
-    print(f"live stream (cached clean render, new noise each frame): {live_s * 1000:.1f} ms/pair "
-          f"({1 / live_s:.1f} pairs/s); first frame {first_s * 1000:.0f} ms; frame after a pick {pick_s * 1000:.0f} ms")
+    if args.frames < 1 or args.scenes < 1:
+        raise SimError(f"--frames and --scenes must be at least 1, got {args.frames} and {args.scenes}")
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # the figure the issue asks for is per core
+    try:
+        figures = _bench_figures(args, StereoRig.zed2i(), synthesize, LiveStack)
+    finally:
+        cv2.setNumThreads(threads)
+    f = figures
+    print(f"one core, {f['image_size'][0]}x{f['image_size'][1]} per eye; CPU time (wall time on this machine):")
+    print(f"  live stream, new noise on the cached render: {1000 * f['live_frame_cpu_s']:.1f} ms/pair = "
+          f"{f['live_pairs_per_s']:.1f} pairs/s ({1000 * f['live_frame_wall_s']:.1f} ms wall)")
+    print(f"  live stream, first frame (render both eyes): {1000 * f['live_first_frame_cpu_s']:.0f} ms "
+          f"({1000 * f['live_first_frame_wall_s']:.0f} ms wall); frame after a pick: "
+          f"{1000 * f['live_after_pick_cpu_s']:.0f} ms ({1000 * f['live_after_pick_wall_s']:.0f} ms wall)")
+    print(f"  fresh scene, both eyes, random conditions: {1000 * f['fresh_scene_cpu_s']:.0f} ms/pair = "
+          f"{f['fresh_scene_pairs_per_s']:.2f} pairs/s ({1000 * f['fresh_scene_wall_s']:.0f} ms wall)")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2))
     return 0
+
+
+def _timed(fn, n: int = 1) -> tuple[float, float]:
+    """(cpu_s, wall_s) per call of fn, over n calls."""
+    cpu, wall = time.process_time(), time.monotonic()
+    for _ in range(n):
+        fn()
+    return (time.process_time() - cpu) / n, (time.monotonic() - wall) / n
+
+
+def _bench_figures(args, rig, synthesize, LiveStack) -> dict:
+    synthesize(rig, args.seed + 10_000)  # warm caches (noise bank, sensor noise field) outside the timing
+    seeds = iter(range(args.seed, args.seed + args.scenes))
+    fresh_cpu, fresh_wall = _timed(lambda: synthesize(rig, next(seeds)), args.scenes)
+    stack = LiveStack(seed=args.seed)
+    first_cpu, first_wall = _timed(stack.frame)
+    live_cpu, live_wall = _timed(stack.frame, args.frames)
+    carton = next((t.carton_id for t in stack.truth().cartons if not t.left.ignore), None)
+    pick_cpu = pick_wall = float("nan")
+    if carton is not None:
+        stack.remove(carton)
+        pick_cpu, pick_wall = _timed(stack.frame)
+    return {
+        "image_size": list(rig.image_size),
+        "threads": 1,
+        "fresh_scene_cpu_s": round(fresh_cpu, 4),
+        "fresh_scene_wall_s": round(fresh_wall, 4),
+        "fresh_scene_pairs_per_s": round(1.0 / fresh_cpu, 2),
+        "live_first_frame_cpu_s": round(first_cpu, 4),
+        "live_first_frame_wall_s": round(first_wall, 4),
+        "live_frame_cpu_s": round(live_cpu, 5),
+        "live_frame_wall_s": round(live_wall, 5),
+        "live_pairs_per_s": round(1.0 / live_cpu, 1),
+        "live_after_pick_cpu_s": round(pick_cpu, 4),
+        "live_after_pick_wall_s": round(pick_wall, 4),
+        "scenes": args.scenes,
+        "frames": args.frames,
+    }
