@@ -452,6 +452,8 @@ class EdgeLoop:
         timeout does not, so a camera that stays silent for WatchdogSec gets the service restarted.
         Before READY systemd's watchdog is not armed, and homing at start-up sends nothing.
         """
+        if self.bridge is not None and not first_frame:
+            self.control.while_busy(self.bridge)  # waiting on a motion: the console still sees the gantry
         if self.notifier is None:
             return
         c = self.report.counters
@@ -481,11 +483,7 @@ class EdgeLoop:
         queue = [{"det": int(i), "xyz_world_m": [round(float(v), 4) for v in seen.xyz_world_m[i]],
                   "state": "next" if target is not None and i == target.index else "seen"}
                  for i in np.flatnonzero(seen.ok)]
-        try:
-            status = self.link.get_status()
-        except LinkError as exc:
-            status = None
-            log.warning("no MCU status for the console: %s", exc)
+        status = self.picker.last_status  # read by the planner for this frame: no second round trip
         self.bridge.publish(Snapshot(
             seq=frame.seq, t_capture=frame.t_capture, frame_bgr=seen.left_rect, dets=seen.dets,
             xyz_world_m=seen.xyz_world_m, pick_queue=queue,

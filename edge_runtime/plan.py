@@ -144,10 +144,12 @@ class Picker:
         self.stop = stop or threading.Event()
         self.tick = tick or (lambda: None)  # called while waiting, so a watchdog sees progress
         self.holding = False
+        self.last_status: Any = None  # the MCU status tool_world_m read; the console shows it
 
     def tool_world_m(self) -> np.ndarray:
         """Where the tool is now (3,) world metres, from the MCU's status."""
-        return np.asarray(self.link.get_status().position_um, dtype=np.float64) / 1e6
+        self.last_status = self.link.get_status()
+        return np.asarray(self.last_status.position_um, dtype=np.float64) / 1e6
 
     def home(self) -> None:
         """Home all axes and wait for it."""
