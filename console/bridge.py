@@ -19,12 +19,13 @@ unexecuted: a jog clicked five seconds ago must never run now.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import itertools
 import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Collection, Mapping, Sequence
 
 import numpy as np
 
@@ -35,6 +36,7 @@ log = logging.getLogger("coldpick.console")
 
 # Actions the console can send, and the arguments each carries (validated by console.commands).
 URGENT_ACTIONS = frozenset({"stop", "estop"})
+SWITCH_ACTIONS = frozenset({"mode", "system"})  # flags only: safe to take while the loop waits on a motion
 MANUAL_ACTIONS = frozenset({"jog", "goto", "suction", "home"})
 ALWAYS_ACTIONS = frozenset({"mode", "stop", "estop", "reset", "system"})
 ACTIONS = MANUAL_ACTIONS | ALWAYS_ACTIONS
@@ -122,7 +124,7 @@ class ConsoleBridge:
         self._queue: collections.deque[Command] = collections.deque()
         self._command_ids = itertools.count(1)
         self._urgent = urgent
-        self._refusals = (CommandRefused, ColdpickError, *_protocol_error_types())
+        self._refusals = (CommandRefused, ColdpickError, *link_error_types())
         self.command_timeout_s = command_timeout_s
         self.counters = collections.Counter()  # published, commands_ok/refused/failed/expired, handler_errors
         self.t_last_viewer = -1e9  # monotonic time a client last asked for video or state
@@ -144,12 +146,13 @@ class ConsoleBridge:
             self.counters["published"] += 1
             self._new_snapshot.notify_all()
 
-    def take_commands(self) -> list[Command]:
-        """Drain the queue for the loop thread; expired commands are resolved as such and not returned."""
+    def take_commands(self, only: Collection[str] | None = None) -> list[Command]:
+        """Drain the queue (or only these actions) for the loop thread; expired ones are resolved, not returned."""
         now = time.monotonic()
         with self._lock:
-            pending = list(self._queue)
-            self._queue.clear()
+            pending = [c for c in self._queue if only is None or c.action in only]
+            for cmd in pending:
+                self._queue.remove(cmd)
         live = []
         for cmd in pending:
             if now > cmd.deadline:
@@ -158,12 +161,22 @@ class ConsoleBridge:
                 live.append(cmd)
         return live
 
-    def dispatch(self, handler: Handler) -> int:
-        """Run every queued command through the loop's handler on this thread; returns how many ran."""
-        commands = self.take_commands()
+    def dispatch(self, handler: Handler, only: Collection[str] | None = None) -> int:
+        """Run the queued commands (or only these actions) through the loop's handler on this thread; how many ran."""
+        commands = self.take_commands(only)
         for cmd in commands:
             self._run(handler, cmd)
         return len(commands)
+
+    def update_status(self, **fields: Any) -> None:
+        """Refresh the latest snapshot's non-frame fields (mcu=, link=, mode=...) while no frame comes.
+
+        The loop calls this while it waits on a motion, so the operator sees the gantry move. The frame, its
+        sequence number and capture time stay as they were: the page shows how old the picture is.
+        """
+        with self._lock:
+            if self._latest is not None:
+                self._latest = dataclasses.replace(self._latest, **fields)
 
     def event(self, message: str, level: str = "info") -> None:
         """Append a line to the operator's event log (thread-safe; the loop and console both call it)."""
@@ -270,7 +283,7 @@ class ConsoleBridge:
         self.event(f"{cmd.user}: {cmd.action} {_brief_args(cmd.args)} -> {status}: {message}", level)
 
 
-def _protocol_error_types() -> tuple[type[BaseException], ...]:
+def link_error_types() -> tuple[type[BaseException], ...]:
     """The link's own errors (a NACK, a timeout) are refusals too; firmware_protocol may be absent."""
     try:
         from firmware_protocol.errors import ProtocolError
@@ -281,3 +294,33 @@ def _protocol_error_types() -> tuple[type[BaseException], ...]:
 
 def _brief_args(args: Mapping[str, Any]) -> str:
     return " ".join(f"{k}={v}" for k, v in args.items() if k != "xyxy_px")
+
+
+class EventLogHandler(logging.Handler):
+    """The loop's log lines an operator needs, copied into the console's event log.
+
+    Warnings and errors from every `coldpick.*` logger (link faults, MCU resets, failed picks, a silent
+    camera), and the pick steps the planner logs at INFO. The console's own loggers are left out: its
+    commands already reach the event log with their verdicts.
+    """
+
+    INFO_LOGGERS = ("coldpick.plan",)
+    SKIP_LOGGERS = ("coldpick.console",)
+
+    def __init__(self, bridge: ConsoleBridge):
+        super().__init__(logging.INFO)
+        self.bridge = bridge
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        name = record.name
+        if name.startswith(self.SKIP_LOGGERS):
+            return False
+        return record.levelno >= logging.WARNING or name.startswith(self.INFO_LOGGERS)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            level = "error" if record.levelno >= logging.ERROR else "warning" if record.levelno >= logging.WARNING else "info"
+            self.bridge.event(record.getMessage(), level)
+        except Exception:  # noqa: BLE001 - logging must never break the caller
+            self.handleError(record)
+

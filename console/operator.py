@@ -9,6 +9,7 @@ gives the bridge its two entry points:
     ...
     bridge.dispatch(control.handle)                     # every frame, on the loop thread
     if control.auto_enabled: ...pick as usual...
+    control.while_busy(bridge)                          # from the loop's waits on a motion (Picker tick)
 
 The MCU's own e-stop latch and envelope check stay in force underneath (it NACKs), so a refused check
 here is a clearer message, never the only guard.
@@ -18,16 +19,19 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from typing import Any, Callable
 
 import numpy as np
 
-from console.bridge import MANUAL_ACTIONS, Command
+from console.bridge import MANUAL_ACTIONS, SWITCH_ACTIONS, Command, link_error_types
 from console.errors import CommandRefused
+from edge_runtime.errors import ColdpickError
 
 log = logging.getLogger("coldpick.console.operator")
 
 AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+BUSY_PERIOD_S = 0.2  # controller status for the console while the loop waits on a motion
 
 # move(xyz_world_m (3,), speed_m_s, what) -> None: the loop's checked move (edge_runtime.plan.Picker.move:
 # envelope check, MOVE_TO, wait for MOTION_DONE); raises when it refuses or the motion fails.
@@ -48,6 +52,7 @@ class OperatorControl:
         self._tool_world_m = tool_world_m or self._tool_from_status
         self._estop_latched = estop_latched or self._estop_from_status
         self._lock = threading.Lock()
+        self._t_busy = 0.0
         self.mode = "auto"
         self.system_on = True
 
@@ -70,6 +75,27 @@ class OperatorControl:
         self.link.stop()
         return "motion stopped"
 
+    def while_busy(self, bridge: Any) -> None:
+        """While the loop waits on a motion (no frames then): the operator's switches, and a fresh controller status.
+
+        Mode and the system switch only set flags, and stop the motion when they take the gantry away from
+        the automatic loop, which ends a pick the usual way; so they may run inside a pick. Not while the
+        controller homes: the loop's homing (at start, after a reset) must finish. Everything else waits for
+        the next frame. At most every BUSY_PERIOD_S, so a wait's 20 Hz tick costs one STATUS at 5 Hz.
+        """
+        now = time.monotonic()
+        if now - self._t_busy < BUSY_PERIOD_S:
+            return
+        self._t_busy = now
+        try:
+            status = self._status()
+        except (ColdpickError, *link_error_types()) as exc:
+            log.debug("no controller status while busy: %s", exc)
+            return
+        if status.state != "HOMING" and bridge.dispatch(self.handle, only=SWITCH_ACTIONS):
+            status = self._status()
+        bridge.update_status(mcu=status, link=self.link.stats, mode=self.mode, system_on=self.system_on)
+
     def handle(self, cmd: Command) -> str:
         """Run one operator command on the loop thread; raises CommandRefused (or the link's error) to refuse."""
         action, args = cmd.action, cmd.args
@@ -82,7 +108,12 @@ class OperatorControl:
             return self._system(args["on"])
         if action == "mode":
             with self._lock:
+                taking_over = self.mode == "auto" and args["mode"] == "manual"
                 self.mode = args["mode"]
+            if taking_over:
+                # The operator takes over now: an automatic pick in progress ends at a stop (suction kept).
+                self.link.stop()
+                return "mode manual: any automatic motion stopped, suction kept as it was"
             return f"mode {args['mode']}"
         if action in MANUAL_ACTIONS:
             self._require_manual(action)

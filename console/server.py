@@ -41,7 +41,7 @@ import numpy as np
 
 from console.audit import AuditLog
 from console.auth import Authenticator, Session, SessionStore, csrf_ok
-from console.bridge import URGENT_ACTIONS, ConsoleBridge
+from console.bridge import URGENT_ACTIONS, ConsoleBridge, EventLogHandler
 from console.commands import BadCommand, parse_command, resolve_click
 from console.errors import ConsoleConfigError
 from console.config import ConsoleSettings
@@ -83,6 +83,7 @@ class ConsoleServer:
         self.video = VideoEncoder(bridge, fps=settings.video_fps, width_px=settings.video_width_px,
                                   quality=settings.jpeg_quality)
         self.client_stats: dict[str, Any] = {}
+        self._log_handler = EventLogHandler(bridge)
         self.disconnects = 0
         self._httpd = _Server((settings.host, settings.port), _Handler)
         self._httpd.console = self
@@ -99,9 +100,10 @@ class ConsoleServer:
         return f"http://{host}:{port}/"
 
     def start(self) -> "ConsoleServer":
-        """Start serving on a daemon thread; returns self."""
+        """Start serving on a daemon thread, and copy the loop's log lines to the event log; returns self."""
         self.video.start()
         self._thread.start()
+        logging.getLogger("coldpick").addHandler(self._log_handler)
         log.info("operator console at %s (users: %d, audit log: %s)", self.url, len(self.auth._users),
                  self.settings.audit_log or "memory only")
         self.bridge.event(f"console started at {self.url}")
@@ -109,6 +111,7 @@ class ConsoleServer:
 
     def close(self) -> None:
         """Stop serving, stop the encoder, close the audit log."""
+        logging.getLogger("coldpick").removeHandler(self._log_handler)
         self._httpd.shutdown()
         self._httpd.server_close()
         self.video.close()

@@ -226,6 +226,7 @@ function estopOf(mcu) {
   return mcu.state === "ESTOP" || faults.some((f) => String(f).toUpperCase() === "ESTOP");
 }
 
+const STALE_MS = 1000;
 function render(s) {
   if (s.seq === null) return;
   state.mode = s.mode;
@@ -241,6 +242,14 @@ function render(s) {
   $("btn-system-off").classList.toggle("active", !s.system_on);
   $("manual").disabled = s.mode !== "manual";
   $("video").classList.toggle("clickable", s.mode === "manual");
+
+  // No new frame while the loop waits on a motion (a pick, a jog): say how old the picture is, and why.
+  const stale = $("video-stale");
+  stale.hidden = !(s.age_ms > STALE_MS);
+  if (!stale.hidden) {
+    stale.textContent = `picture ${(s.age_ms / 1000).toFixed(1)} s old`
+      + (s.mcu && s.mcu.moving ? ": the gantry is moving; vision resumes after the motion" : "");
+  }
 
   const targetDet = s.target ? s.target.det : null;
   const rows = (s.detections || []).map((d) => {

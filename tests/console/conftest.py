@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import http.client
-import socket
 from contextlib import ExitStack
 import json
 import threading
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 
 from console.auth import hash_password
+from console.bench import free_port
 from console.bridge import Command, ConsoleBridge, Snapshot
 from console.config import ConsoleSettings
 from console.server import ConsoleServer
@@ -22,6 +22,8 @@ from console.server import ConsoleServer
 USER, PASSWORD = "alice", "correct horse battery"
 # Cheap scrypt for tests (the format and checks are the same; only the cost differs).
 FAST_HASH = {"n": 2**10, "r": 8, "p": 1}
+SCENE_SEED = 8  # 15 cartons in view, every face measurable
+WATCHDOG_S = 3.0
 
 
 class Client:
@@ -34,7 +36,7 @@ class Client:
         self.csrf: str | None = None
 
     def request(self, method: str, path: str, body=None, headers=None, *, cookie=True, raw: bytes | None = None):
-        conn = http.client.HTTPConnection(self.host, self.port, timeout=10)
+        conn = http.client.HTTPConnection(self.host, self.port, timeout=60)  # a loaded machine renders slowly
         hdrs = dict(headers or {})
         if cookie and self.cookie:
             hdrs["Cookie"] = self.cookie
@@ -227,27 +229,28 @@ class TruthPerception:
                     left_rect=left_rect)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class EdgeLoopUnderTest:
     """edge_runtime.loop.EdgeLoop with the console attached exactly as `coldpick run` does, on a thread."""
 
-    def __init__(self, console: dict):
+    def __init__(self, console: dict, time_scale: float = 20.0):
         from calib.calibfile import load_or_default
         from edge_runtime.capture import CaptureStats, open_capture
         from edge_runtime.config import load_config
         from edge_runtime.loop import EdgeLoop
         from edge_runtime.run_cli import attach_console, wire_sim_to_emulator
+        from firmware_protocol.emulator import EmulatorOptions
         from firmware_protocol.link import open_link
+        from firmware_protocol.mcu import McuConfig
 
-        overrides = {"link.emulator_time_scale": 20.0, **{f"console.{k}": v for k, v in console.items()}}
+        # A scene of its own: a wide stack with faces the locator measures (the default demo seed may change).
+        overrides = {"link.emulator_time_scale": time_scale, "source.seed": SCENE_SEED,
+                     **{f"console.{k}": v for k, v in console.items()}}
         self.config = cfg = load_config(overrides=overrides)
         self.stack = ExitStack()
-        self.link = open_link(f"emu?time_scale={cfg.link.emulator_time_scale}")
+        # The MCU watchdog widened from 0.5 s: on a loaded machine a starved test process (the emulator shares
+        # it) must not trip it mid-test. The watchdog has its own tests in tests/firmware_protocol.
+        self.link = open_link(f"emu?time_scale={cfg.link.emulator_time_scale}",
+                              emulator_options=EmulatorOptions(config=McuConfig(watchdog_s=WATCHDOG_S)))
         self.stack.callback(self.link.close)
         try:
             self.capture = open_capture("sim", cfg.source)
@@ -277,19 +280,30 @@ class EdgeLoopUnderTest:
         self.stack.close()
 
 
-@pytest.fixture
-def real_loop_console(tmp_path, users_file):
-    """The console of a real EdgeLoop (emulator over a pty): Env plus .link (.link.emulator) and .control."""
+def _real_loop_env(tmp_path, users_file, time_scale: float):
     port = free_port()
     audit = tmp_path / "audit.jsonl"
     loop = EdgeLoopUnderTest({"enabled": True, "port": port, "users_file": str(users_file),
-                              "audit_log": str(audit), "command_timeout_s": 30.0})
+                              "audit_log": str(audit), "command_timeout_s": 30.0}, time_scale=time_scale)
     loop.start()
     url = f"http://127.0.0.1:{port}/"
     env = Env(None, loop, Client(url), audit, url)
-    env.link, env.control = loop.link, loop.control
+    env.link, env.control, env.bridge = loop.link, loop.control, loop.bridge
     try:
         yield env
     finally:
         loop.close()
         assert loop.report is not None and loop.report.stop_reason.startswith("stopped"), loop.report
+
+
+@pytest.fixture
+def real_loop_console(tmp_path, users_file):
+    """The console of a real EdgeLoop (emulator over a pty, mechanics 20x): Env plus .link (.link.emulator),
+    .control and .bridge."""
+    yield from _real_loop_env(tmp_path, users_file, time_scale=20.0)
+
+
+@pytest.fixture
+def real_time_loop_console(tmp_path, users_file):
+    """The same with the emulator's mechanics in real time, for motions long enough to watch."""
+    yield from _real_loop_env(tmp_path, users_file, time_scale=1.0)

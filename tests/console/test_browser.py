@@ -46,6 +46,7 @@ def test_operator_logs_in_watches_jogs_and_estops(real_loop_console, tmp_path):
         page.click("btn-manual")
         page.wait(lambda: page.text("badge-mode") == "MANUAL", "MANUAL badge")
         page.wait(lambda: page.by_id("manual").is_enabled(), "manual controls enabled")
+        page.wait(lambda: not env.link.get_status().moving, "the gantry at rest (a pick taken over stops)")
         before = np.array(emulator.position_world_m())
         page.click("jog-x-pos")
         page.wait(lambda: page.command_result().startswith("jog: ok"), "the jog's verdict")
