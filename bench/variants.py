@@ -197,6 +197,7 @@ def sim_val_yaml(cache_dir: Path, n_val: int, val_seed: int = 1000) -> Path:
         if not (folder / "manifest.json").is_file():
             write_dataset(DatasetSpec(folder, 1, n_val, seed=val_seed))
     val = (folder / "images" / "val").resolve()
+    Path(cache_dir).mkdir(parents=True, exist_ok=True)
     yaml_path = Path(cache_dir) / f"sim-val-s{val_seed}-n{n_val}.yaml"
     yaml_path.write_text(f"path: {json.dumps(str(folder.resolve()))}\ntrain: {json.dumps(str(val))}\n"
                          f"val: {json.dumps(str(val))}\nnc: 1\nnames: ['carton']\n")
@@ -209,11 +210,17 @@ def build_shapes(cache_dir: Path, weights: Path, shapes: list[tuple[int, int]], 
     from train.dataset import load_data_yaml
     from train.evaluate import evaluate_model
 
+    from export.errors import ExportError
+
     spec = load_data_yaml(sim_val_yaml(cache_dir, eval_images))
     out = []
     for hw in shapes:
         for precision in precisions:
-            built = build_one(cache_dir, "trained", "?", hw, precision, weights=Path(weights))
+            try:
+                built = build_one(cache_dir, "trained", "?", hw, precision, weights=Path(weights))
+            except ExportError as exc:  # e.g. INT8 refused for straying from FP32: a result to report
+                log.warning("%s at %dx%d %s not exported: %s", weights, hw[0], hw[1], precision, exc)
+                continue
             entries = read_manifest(cache_dir)
             entry = entries[built.name]
             if "map50" not in entry:
