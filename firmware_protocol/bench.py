@@ -27,24 +27,30 @@ def _sample_messages() -> list[codec.Message]:
 
 
 def codec_throughput(n_frames: int = 200_000) -> dict:
-    """Encode and parse n_frames of the sample mix; frames per second each way and mean frame size."""
+    """Encode and parse n_frames of the sample mix; frames per second each way and mean frame size.
+
+    Rates are given per wall second and per CPU second of this process: on a shared machine the
+    second one is what the codec itself costs.
+    """
     sample = _sample_messages()
     msgs = [sample[i % len(sample)] for i in range(n_frames)]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     wires = [codec.encode(m) for m in msgs]
-    t_encode = time.perf_counter() - t0
+    t_encode, c_encode = time.perf_counter() - t0, time.process_time() - c0
     stream = b"".join(wires)
     parser = codec.MessageParser()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     got = 0
     for i in range(0, len(stream), 4096):  # serial-sized reads
         got += len(parser.feed(stream[i:i + 4096]))
-    t_parse = time.perf_counter() - t0
+    t_parse, c_parse = time.perf_counter() - t0, time.process_time() - c0
     if got != n_frames:
         raise AssertionError(f"parser returned {got} of {n_frames} frames: {parser.counters()}")
     return dict(frames=n_frames, mean_frame_bytes=len(stream) / n_frames,
                 encode_frames_per_s=n_frames / t_encode, parse_frames_per_s=n_frames / t_parse,
-                parse_mbyte_per_s=len(stream) / t_parse / 1e6)
+                parse_mbyte_per_s=len(stream) / t_parse / 1e6,
+                encode_frames_per_cpu_s=n_frames / max(c_encode, 1e-9),
+                parse_frames_per_cpu_s=n_frames / max(c_parse, 1e-9))
 
 
 def link_latency(url: str = "emu", n_commands: int = 2000, emulator_options: EmulatorOptions | None = None,

@@ -469,17 +469,17 @@ class HostLink:
 
     def _write(self, wire: bytes, msg: Message | None) -> None:
         with self._write_lock:
+            if msg is not None:
+                with self._cond:  # recorded before the write, so the dump never shows a reply before its command
+                    self.stats.frames_tx += 1
+                    if msg.spec.kind != "heartbeat":
+                        self._recent.append((time.monotonic(), "tx", codec.describe(msg)))
             try:
                 self.port.write(wire)
             except (serial.SerialException, OSError) as exc:
                 with self._cond:
                     self.stats.io_errors += 1
                 raise LinkError(f"write to {self.port.port!r} failed: {exc}") from exc
-        if msg is not None:
-            with self._cond:
-                self.stats.frames_tx += 1
-                if msg.spec.kind != "heartbeat":
-                    self._recent.append((time.monotonic(), "tx", codec.describe(msg)))
 
     def _dump_recent(self, why: str) -> None:
         log.warning("%s; last frames:\n  %s", why, "\n  ".join(self.recent_frames()) or "(none)")

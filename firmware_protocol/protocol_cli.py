@@ -99,7 +99,8 @@ def main(args: argparse.Namespace) -> int:
     report = dict(codec=codec_throughput(args.frames), link=link_latency(args.url, args.commands))
     c, lk = report["codec"], report["link"]
     print(f"codec: encode {c['encode_frames_per_s']:,.0f} frames/s, parse {c['parse_frames_per_s']:,.0f} frames/s "
-          f"({c['parse_mbyte_per_s']:.1f} MB/s, mean frame {c['mean_frame_bytes']:.1f} B, {c['frames']} frames)")
+          f"({c['parse_mbyte_per_s']:.1f} MB/s, mean frame {c['mean_frame_bytes']:.1f} B, {c['frames']} frames); "
+          f"per CPU second: encode {c['encode_frames_per_cpu_s']:,.0f}, parse {c['parse_frames_per_cpu_s']:,.0f}")
     print(f"link {lk['url']}: {lk['commands']} x {lk['command']}: round trip p50 {lk['rtt_p50_ms']:.3f} ms, "
           f"p99 {lk['rtt_p99_ms']:.3f} ms, max {lk['rtt_max_ms']:.3f} ms, {lk['commands_per_s']:,.0f} commands/s, "
           f"retransmits {lk['retransmits']}, failed {lk['failed']}, CRC errors {lk['crc_errors']}, "

@@ -1,6 +1,7 @@
 """`coldpick emulator` and `coldpick protocol` end to end: a real process, a real pty, real files."""
 
 import json
+import logging
 import signal
 import subprocess
 import sys
@@ -17,6 +18,15 @@ from firmware_protocol.link import open_link
 from firmware_protocol.protocol_cli import decode_dump
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(autouse=True)
+def restore_logging():
+    """coldpick(...) installs a handler on the test's captured stderr; later threads must not log to it."""
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    yield
+    root.handlers[:], root.level = handlers, level
 
 
 def test_emulator_command_serves_a_pty_until_interrupted(tmp_path):

@@ -88,8 +88,10 @@ def test_move_done_arrives_at_the_right_time(link):
     t_exec = next(e.t_wall_s for e in log if e.kind == "exec" and e.seq == seq)
     t_done = next(e.t_wall_s for e in log if e.kind == "event" and e.name == "MOTION_DONE"
                   and e.values["motion_seq"] == seq)
-    assert (t_done - t_exec) * SCALE == pytest.approx(expected_s, abs=0.1)  # within 5 ms of wall time
-    assert expected_s / SCALE * 0.95 <= t_host <= expected_s / SCALE + 0.05
+    # Never early, and late only by the emulator thread's wake-up: at most 50 ms of wall time on a loaded
+    # box (the profile's own timing is pinned to the millisecond on a ManualClock in test_mcu).
+    assert expected_s - 0.1 <= (t_done - t_exec) * SCALE <= expected_s + 0.05 * SCALE
+    assert expected_s / SCALE * 0.95 <= t_host <= expected_s / SCALE + 0.1
     assert [e.kind for e in drain(link)] == ["MOTION_DONE"]
 
 
@@ -105,7 +107,7 @@ def test_move_outside_envelope_is_nacked(link):
 def test_estop_latches_then_reset_and_rehome(link):
     homed(link)
     link.suction(True)
-    link.move_to(2_000_000, 1_000_000, 1_000_000, speed_um_s=1_000_000)
+    link.move_to(2_000_000, 1_000_000, 1_000_000, speed_um_s=200_000)  # ~0.55 s wall: still moving at the e-stop
     time.sleep(0.03)
     link.estop()
     with pytest.raises(MotionFailed, match="ESTOP"):
@@ -125,7 +127,7 @@ def test_estop_button_latches_until_pulled_out(link):
     homed(link)
     link.suction(True)
     drain(link)
-    link.move_to(2_000_000, 1_000_000, 1_000_000, speed_um_s=1_000_000)
+    link.move_to(2_000_000, 1_000_000, 1_000_000, speed_um_s=200_000)  # ~0.55 s wall: still moving at the e-stop
     time.sleep(0.03)
     link.emulator.press_estop()
     with pytest.raises(MotionFailed, match="ESTOP"):
