@@ -204,10 +204,12 @@ def _overlap_section(r: dict[str, Any]) -> str:
         f"{_f(a['stage_ms']['infer']['p50'])} |",
         f"| capture+rectify overlapped | {_f(b['fps'])} | {_f(b['e2e_ms']['p50'])} | {_f(b['e2e_ms']['p99'])} | "
         f"{_f(b['stage_ms']['infer']['p50'])} |", "",
-        ("Overlapping helps here." if better else
-         "Overlapping does not pay on 2 cores: capture and rectify are a small share of a frame, the second "
-         "thread competes with ONNX Runtime's two threads for the same cores, and a prefetched frame waits for the "
-         "main thread, so it is older when it is used. The loop stays single-threaded."), ""])
+        f"Overlapped: {_pct(b['fps'], a['fps'])} FPS, {_pct(b['e2e_ms']['p50'], a['e2e_ms']['p50'])} end-to-end "
+        f"p50, {_pct(b['stage_ms']['infer']['p50'], a['stage_ms']['infer']['p50'])} inference p50. " +
+        ("It helps on both counts here." if better else
+         "It does not pay on 2 cores: capture and rectify are a small share of a frame, the second thread "
+         "competes with ONNX Runtime's two threads for the same cores, and a prefetched frame waits for the main "
+         "thread, so it is older when it is used. The loop stays single-threaded."), ""])
 
 
 def _peer_section(r: dict[str, Any]) -> str:
@@ -254,7 +256,7 @@ def _ghost_section(r: dict[str, Any]) -> str:
     if not prof:
         return ""
     rows = {p["model"].split("-")[0]: p for p in prof}
-    out = ["## Why Ghost saves FLOPs but little time", "",
+    out = ["## GhostConv: FLOPs against time", "",
            "ONNX Runtime's profiler, kernel time per inference grouped by kind of operation (FP32; GFLOP/s "
            "for the convs):", ""]
     kinds = []
