@@ -19,7 +19,10 @@ import numpy as np
 
 from bench.pipeline import STAGES
 
-PAPER_RTX3060_MS = 31.6  # Wei et al. 2023: 31.6 FPS for the full system on an RTX 3060, i.e. ~31.6 ms a frame
+# Wei et al. 2023, Table 4 (RTX 3060 + Ryzen 7 5800H, PyTorch): 1000 frames in 31.645 s for base (31.6 ms a frame,
+# Table 2's 31.6 FPS) and in 30.960 s for `all`.
+PAPER_RTX3060_MS = 31.6
+PAPER_RTX3060_ALL_MS = 31.0
 REGENERATE = ("coldpick bench --build-variants --weights models/weights/coldpick-all-n-416.pt "
               "--report docs/benchmarks --markdown docs/benchmarks.md")
 
@@ -161,7 +164,8 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
     if "s_all_int8_640" in h:
         s = h["s_all_int8_640"]
         lines.append(f"| s-scale `all`, INT8, 640x640: end-to-end p50 / p99 | {_f(s['e2e_p50'])} / "
-                     f"{_f(s['e2e_p99'])} ms (paper: {PAPER_RTX3060_MS} ms a frame on an RTX 3060) |")
+                     f"{_f(s['e2e_p99'])} ms (paper, Table 4, RTX 3060: {PAPER_RTX3060_MS} ms a frame for base, "
+                     f"{PAPER_RTX3060_ALL_MS} ms for all) |")
     for hw, q in (h.get("int8_vs_fp32") or {}).items():
         change = (f", mAP50-95 {q['map50_95_fp32']:.3f} -> {q['map50_95_int8']:.3f} ({q['map50_95_change']:+.3f})"
                   if "map50_95_change" in q else "")
