@@ -285,3 +285,18 @@ def test_noisy_line_200_commands_none_twice_none_lost(no_leaks, caplog):
     summaries = [r.getMessage() for r in caplog.records if r.getMessage().startswith("link faults in the last")]
     assert summaries and "retransmits" in summaries[-1] and "crc_errors" in summaries[-1], "faults not logged"
     assert len(summaries) <= 2 + (time.monotonic() - t_start) / FAULT_LOG_INTERVAL_S, "fault logging not rate-limited"
+
+
+def test_duplicated_bytes_cost_retransmits_never_a_second_execution(no_leaks):
+    noise = LineFaults(dup_rate=0.02)
+    opts = EmulatorOptions(time_scale=200.0, rx_faults=noise, tx_faults=noise, seed=5)
+    with open_link("emu", emulator_options=opts, ack_timeout_s=0.03, max_tries=8) as lk:
+        lk.home()
+        lk.wait_motion_done(timeout_s=10)
+        for i in range(40):
+            lk.send("SUCTION", on=i % 2)
+        stats, log, counters = lk.stats, lk.emulator.log_entries(), lk.emulator.counters()
+    executed = [e for e in log if e.kind == "exec" and e.name == "SUCTION"]
+    assert [e.values["on"] for e in executed] == [i % 2 for i in range(40)]  # each once, in order
+    assert counters["rx_noise"]["duplicated"] > 0 and counters["tx_noise"]["duplicated"] > 0
+    assert stats.crc_errors + stats.cobs_errors > 0 and stats.retransmits > 0

@@ -300,3 +300,22 @@ def test_estop_button_acts_like_estop_and_holds_reset_off_while_pressed():
     assert codec.NACK_CODES[r.code] == "CANNOT_CLEAR" and r.detail == codec.FAULT["ESTOP"]
     b.mcu.plant.estop_pressed = False
     assert b.command("RESET", mode=0).name == "ACK" and b.mcu.state == codec.STATE["IDLE"]
+
+
+def test_limit_switch_stops_every_axis_and_holds_reset_off_while_pressed():
+    b = Bench()
+    b.hello_and_home()
+    b.command("MOVE_TO", x_um=2_000_000, y_um=1_000_000, z_um=2_200_000, speed_um_s=1_000_000)
+    b.run(0.5)
+    b.mcu.plant.limit_pressed.add(1)  # something pushed the Y switch: a carton, a hand
+    b.run(0.01)
+    stopped_at = list(b.mcu.plant.mech_um)
+    b.run(0.5)
+    assert b.mcu.plant.mech_um == stopped_at, "a limit switch stops all axes at once"
+    assert b.mcu.faults & codec.FAULT["LIMIT_Y"] and b.mcu.state == codec.STATE["FAULT"]
+    assert codec.MOTION_RESULTS[b.events("MOTION_DONE")[-1].result] == "FAULT"
+    assert b.events("FAULT")[-1].raised == codec.FAULT["LIMIT_Y"]
+    r = b.command("RESET", mode=0)
+    assert codec.NACK_CODES[r.code] == "CANNOT_CLEAR" and r.detail == codec.FAULT["LIMIT_Y"]
+    b.mcu.plant.limit_pressed.clear()
+    assert b.command("RESET", mode=0).name == "ACK" and b.mcu.faults == 0
