@@ -379,7 +379,9 @@ def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float,
         map_x = (xs - (p[0] + p[1] * du + p[2] * dv)).astype(np.float32).reshape(1, -1)
         if map_x.min() < 0:
             return None
-        warped = cv2.remap(gr, map_x, ys, cv2.INTER_LINEAR).ravel().astype(np.float64)
+        # Cubic, not linear: linear interpolation smooths more at half-pixel shifts, biasing the peak
+        # toward whole pixels.
+        warped = cv2.remap(gr, map_x, ys, cv2.INTER_CUBIC).ravel().astype(np.float64)
         wn = (warped - warped.mean()) / (warped.std() + 1e-6)
         r = wn - t
         ncc = 1.0 - 0.5 * float(np.mean(r * r))  # = NCC of the two normalized samples

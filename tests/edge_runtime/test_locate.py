@@ -1,0 +1,119 @@
+"""The locate stage against exact geometry: planar faces with known disparity, and real sim scenes."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.locate_bench import _face_box_rect
+from calib.sim_rig import sim_calibration, sim_rig
+from edge_runtime.locate import Locator
+from edge_runtime.rectify import Rectifier
+from sim.effects import Conditions
+from sim.scene import SceneConfig
+from sim.stereo import synthesize
+
+_spec = importlib.util.spec_from_file_location("planar_scene", Path(__file__).with_name("planar_scene.py"))
+planar_scene = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(planar_scene)
+face_box_px, render = planar_scene.face_box_px, planar_scene.render
+
+RIG = sim_rig("zed2i")
+CAL = sim_calibration(RIG)
+
+
+def _dets(boxes):
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    return np.column_stack([boxes, np.ones(len(boxes)), np.zeros(len(boxes))])
+
+
+@pytest.fixture(scope="module")
+def planar():
+    faces = [((-0.45, 0.10, 1.2), 0.40, 0.30, 0.0, False), ((0.25, -0.05, 1.8), 0.40, 0.30, 0.0, False),
+             ((0.05, 0.30, 2.4), 0.40, 0.30, 20.0, False)]
+    left, right = render(RIG, faces, seed=3, noise_sigma=2.0)
+    boxes = [face_box_px(RIG, c, fw, fh, yaw) for c, fw, fh, yaw, _ in faces]
+    return left, right, faces, boxes
+
+
+@pytest.mark.parametrize("method, tol_mm", [("box", 5.0), ("sgbm", 25.0)])
+def test_planar_faces_are_located_in_camera_and_world(planar, method, tol_mm):
+    left, right, faces, boxes = planar
+    located = Locator(CAL, method).locate(left, right, _dets(boxes))
+    assert located.ok.all(), located.reason
+    truth_cam = np.array([c for c, *_ in faces])
+    err_mm = np.linalg.norm(located.xyz_cam_m - truth_cam, axis=1) * 1e3
+    assert err_mm.max() < tol_mm, err_mm
+    truth_world = truth_cam @ CAL.T_world_cam[:3, :3].T + CAL.T_world_cam[:3, 3]
+    np.testing.assert_allclose(located.xyz_world_m, truth_world, atol=tol_mm / 1e3)
+    # The world frame is the gantry's: +Y toward the stack (camera z), +Z up (camera -y).
+    np.testing.assert_allclose(located.xyz_world_m[:, 1], located.xyz_cam_m[:, 2], atol=1e-9)
+    assert located.method == method and located.t_ms > 0
+
+
+def test_disparity_is_sub_pixel(planar):
+    left, right, faces, boxes = planar
+    located = Locator(CAL).locate(left, right, _dets(boxes[:2]))
+    true_d = RIG.disparity_px([faces[0][0][2], faces[1][0][2]])
+    assert np.abs(located.disparity_px - true_d).max() < 0.05
+
+
+def test_plain_face_is_located_by_its_outline_or_rejected_never_guessed():
+    faces = [((0.0, 0.0, 1.6), 0.45, 0.35, 0.0, True)]
+    left, right = render(RIG, faces, seed=5, noise_sigma=2.0)
+    box = face_box_px(RIG, *faces[0][:4])
+    located = Locator(CAL).locate(left, right, _dets([box]))
+    if located.ok[0]:
+        assert np.linalg.norm(located.xyz_cam_m[0] - faces[0][0]) < 0.01
+    else:
+        assert located.reason[0] in ("low-texture", "low-confidence", "ambiguous")
+        assert np.isnan(located.xyz_world_m[0]).all()
+
+
+def test_a_featureless_box_is_rejected():
+    grey = np.full((720, 1280, 3), 128, np.uint8)
+    located = Locator(CAL).locate(grey, grey, _dets([[500, 300, 700, 450]]))
+    assert not located.ok[0] and located.reason[0] in ("low-texture", "ambiguous", "low-confidence")
+    assert np.isnan(located.xyz_cam_m[0]).all()
+
+
+def test_box_at_the_image_border_is_cut_off(planar):
+    left, right, _faces, boxes = planar
+    cut = boxes[0].copy()
+    cut[0] = -0.5
+    located = Locator(CAL).locate(left, right, _dets([cut, boxes[1]]))
+    assert located.reason == ("cut-off", "ok")
+    assert located.ok.tolist() == [False, True]
+
+
+def test_no_detections():
+    grey = np.zeros((720, 1280, 3), np.uint8)
+    located = Locator(CAL).locate(grey, grey, np.zeros((0, 6)))
+    assert len(located) == 0 and located.xyz_world_m.shape == (0, 3)
+
+
+@pytest.mark.parametrize("rig_name", ["zed2i", "distorted"])
+def test_sim_scenes_with_front_face_boxes_meet_the_5_mm_mean(rig_name):
+    """Cold-store noise, 1-2.5 m, the front faces' own outlines as boxes: the stereo part alone."""
+    rig = sim_rig(rig_name)
+    cal = sim_calibration(rig)
+    rectifier, locator = Rectifier(cal), Locator(cal)
+    errs = []
+    for seed in (1001, 1002):
+        sample = synthesize(rig, seed, SceneConfig(distance_m=(1.0, 2.5)), Conditions.preset("cold"))
+        left, right = rectifier.rectify(sample.left, sample.right)
+        labelled = [t for t in sample.truth if not t.left.ignore]
+        owner = sample.render.left.owner
+        faces = [(t, _face_box_rect(cal, rig, sample.render.scene.carton(t.carton_id), owner)) for t in labelled]
+        faces = [(t, b) for t, b in faces if b is not None]
+        located = locator.locate(left, right, _dets([b for _t, b in faces]))
+        for (t, _b), ok, xyz in zip(faces, located.ok, located.xyz_world_m):
+            if ok and 1.0 <= t.face_centre_cam_m[2] <= 2.5:
+                errs.append(np.linalg.norm(xyz - t.face_centre_world_m) * 1e3)
+        assert located.ok.sum() >= 0.6 * len(faces)
+    errs = np.array(errs)
+    assert len(errs) >= 10
+    # The issue's target is mean <= 5 mm, p95 <= 12 mm; `coldpick calib locate-bench` measures it on 40
+    # scenes. Two scenes give too few faces for a stable p95, so this test bounds it at 15 mm.
+    assert errs.mean() <= 5.0 and np.percentile(errs, 95) <= 15.0, (errs.mean(), np.percentile(errs, 95))
