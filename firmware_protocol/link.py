@@ -173,6 +173,7 @@ class LinkStats:
 
 
 REPLY_FOR = {"HELLO": "HELLO_REPLY", "GET_STATUS": "STATUS"}  # every other command is answered by ACK
+MOTIONS = ("HOME", "MOVE_TO")  # acknowledged at the start; MOTION_DONE reports the end
 
 
 class HostLink:
@@ -264,7 +265,10 @@ class HostLink:
             if self._needs_hello and name != "HELLO":
                 log.warning("MCU was reset: handshaking again before %s", name)
                 self._handshake_locked()
-            return self._send_locked(name, fields, ack_timeout_s or self.ack_timeout_s, tries or self.max_tries)
+            reply = self._send_locked(name, fields, ack_timeout_s or self.ack_timeout_s, tries or self.max_tries)
+            if name in MOTIONS:  # also for send("MOVE_TO", ...): wait_motion_done() then waits for this one
+                self._last_motion_seq = reply.seq
+            return reply
 
     def hello(self) -> McuInfo:
         """(Re)do the version handshake; opens a fresh session."""
@@ -274,11 +278,11 @@ class HostLink:
 
     def home(self) -> int:
         """Start homing; returns the motion's SEQ for wait_motion_done."""
-        return self._start_motion(self.send("HOME").seq)
+        return self.send("HOME").seq
 
     def move_to(self, x_um: int, y_um: int, z_um: int, speed_um_s: int) -> int:
         """Start a straight-line move to (x, y, z) um at most at speed_um_s; returns the motion's SEQ."""
-        return self._start_motion(self.send("MOVE_TO", x_um=x_um, y_um=y_um, z_um=z_um, speed_um_s=speed_um_s).seq)
+        return self.send("MOVE_TO", x_um=x_um, y_um=y_um, z_um=z_um, speed_um_s=speed_um_s).seq
 
     def suction(self, on: bool) -> None:
         """Open (True) or vent (False) the vacuum valve."""
@@ -463,10 +467,6 @@ class HostLink:
             raise ProtocolError(f"{msg.name} seq {msg.seq}: expected {expected}, got {codec.describe(reply)}")
         return reply
 
-    def _start_motion(self, seq: int) -> int:
-        self._last_motion_seq = seq
-        return seq
-
     def _write(self, wire: bytes, msg: Message | None) -> None:
         with self._write_lock:
             if msg is not None:
@@ -522,8 +522,7 @@ class HostLink:
             if kind == "reply":
                 if msg.seq == self._inflight_seq and self._reply is None:
                     self._reply = msg
-                    if msg.name == "ACK" and msg.cmd_id in (codec.BY_NAME["HOME"].msg_id,
-                                                            codec.BY_NAME["MOVE_TO"].msg_id):
+                    if msg.name == "ACK" and msg.cmd_id in (codec.BY_NAME[m].msg_id for m in MOTIONS):
                         self._motion_started[msg.seq] = self._reset_generation
                 else:
                     self.stats.stale_replies += 1

@@ -281,7 +281,7 @@ def test_noisy_line_200_commands_none_twice_none_lost(no_leaks, caplog):
     assert stats.retransmits > 0 and stats.crc_errors + stats.cobs_errors > 0 and stats.dropped_bytes > 0
     assert counters["duplicates"] > 0, "no retransmit reached the MCU twice: the dedupe path was not exercised"
     ok = sum(1 for o in outcomes if o[3] == "ok")
-    assert ok >= 190, Counter(o[3] for o in outcomes)
+    assert ok >= 190 and all(o[3] in ("ok", "LinkTimeout") for o in outcomes), Counter(o[3] for o in outcomes)
     summaries = [r.getMessage() for r in caplog.records if r.getMessage().startswith("link faults in the last")]
     assert summaries and "retransmits" in summaries[-1] and "crc_errors" in summaries[-1], "faults not logged"
     assert len(summaries) <= 2 + (time.monotonic() - t_start) / FAULT_LOG_INTERVAL_S, "fault logging not rate-limited"
