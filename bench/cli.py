@@ -152,6 +152,9 @@ def _build(args: argparse.Namespace) -> None:
         print(f"bench: cached {args.cache / name}", file=sys.stderr, flush=True)
 
     build_variants(args.cache, args.variants, args.scales, args.imgsz, args.precision, on_built=say)
+    probes = [f"{v}@dw3" for v in args.variants if v in ("ghost", "all")]  # the Ghost 3x3 question, FP32
+    if probes and "fp32" in args.precision:
+        build_variants(args.cache, probes, args.scales, args.imgsz, ["fp32"], on_built=say)
     if args.weights is not None:
         if not args.weights.is_file():
             raise BenchError(f"--weights {args.weights}: no such file")
