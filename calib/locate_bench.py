@@ -46,6 +46,7 @@ class BenchOptions:
     model: str = ""  # ONNX model for boxes "model"
     rig: str = "zed2i"  # sim rig rendering the scenes: calib.sim_rig.RIGS
     calibration: str = ""  # calibration file the runtime uses (default: the rig's exact calibration)
+    min_confidence: float = 0.5  # the locator's (the planner applies [planner] min_confidence, 0.5, too)
 
 
 @dataclass
@@ -59,6 +60,7 @@ class Sample:
     z_true_m: float
     ok: bool
     reason: str
+    confidence: float
     err_world_m: list[float] | None = None  # located minus true face centre, world m; None when not located
 
 
@@ -83,7 +85,8 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
     rig = sim_rig(options.rig)
     cal = load(options.calibration, expect_image_size=rig.image_size) if options.calibration else sim_calibration(rig)
     rectifier = Rectifier(cal)
-    locators = {m: Locator(cal, m, z_range_m=(0.5, 4.0)) for m in options.methods}
+    locators = {m: Locator(cal, m, z_range_m=(0.5, 4.0), min_confidence=options.min_confidence)
+                for m in options.methods}
     detector = None
     if "model" in options.boxes:
         from edge_runtime.detector import Detector
@@ -137,7 +140,7 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
                 for k, j in enumerate(which):
                     err = located.xyz_world_m[k] - centre_world[j]
                     samples.append(Sample(method, source, seed, labelled[j].carton_id, float(z_true[j]),
-                                          bool(located.ok[k]), located.reason[k],
+                                          bool(located.ok[k]), located.reason[k], float(located.confidence[k]),
                                           [float(v) for v in err] if located.ok[k] else None))
         if progress:
             progress(i + 1, options.scenes)
@@ -185,7 +188,7 @@ def format_report(report: dict) -> list[str]:
     lines = [
         f"localization benchmark: {report['counts']['scenes']} scenes (seeds {o['seed']}..{o['seed'] + o['scenes'] - 1}), "
         f"stack at {o['distance_m'][0]}-{o['distance_m'][1]} m, conditions '{o['conditions']}', rig {o['rig']}, "
-        f"{report['counts']['labelled']} labelled cartons",
+        f"{report['counts']['labelled']} labelled cartons, min confidence {o['min_confidence']}",
         f"calibration: {report['calibration']}",
         "error = |located - true front-face centre| in world axes (X rail, Y depth, Z up), cm: mean / median / p95; "
         f"'all' = true face distance {o['bands_m'][0]}-{o['bands_m'][-1]} m",
