@@ -28,7 +28,8 @@ PROBES = {"dw3": 3}
 
 MANIFEST = "manifest.json"
 CALIB_DIR = "calib_frames"
-CALIB_FRAMES = 16  # INT8 calibration frames rendered by the sim (latency does not depend on how many)
+CALIB_FRAMES = 16  # INT8 calibration frames rendered by the sim, for trained weights (their mAP is measured)
+RANDOM_INIT_CALIB_FRAMES = 4  # for random-init weights only latency is measured, which the count does not change
 SEED = 0
 
 
@@ -142,7 +143,8 @@ def _build(cache_dir, name, variant, base_variant, scale, imgsz_hw, precision, w
     gflops, params = conv_gflops(model, imgsz_hw), count_params(model)
     int8 = precision == "int8"
     calib = str(calibration_frames(cache_dir)) if int8 else None
-    export_onnx(weights_path, cache_dir / name, imgsz=imgsz_hw, int8=int8, calib=calib, calib_count=CALIB_FRAMES)
+    count = RANDOM_INIT_CALIB_FRAMES if weights is None else CALIB_FRAMES
+    export_onnx(weights_path, cache_dir / name, imgsz=imgsz_hw, int8=int8, calib=calib, calib_count=count)
     add_gflops(cache_dir / name, gflops, params, origin)
     built = BuiltModel(name, variant, scale, tuple(imgsz_hw), precision, round(gflops, 4), params, origin,
                        round(time.monotonic() - t0, 1))
