@@ -25,6 +25,7 @@ from sim.geometry import Surface, box_corners, box_surfaces, corner_index, sheet
 from sim.rig import StereoRig, invert_pose, make_pose, rotation_xyz_deg, transform_points
 
 MIN_GAP_M = 0.001  # the least air between neighbouring cartons in a row
+SUPPORTED_FRACTION = 0.6  # of a carton's width that must rest on cartons below it
 
 # Prop owner ids are negative; -1 means "nothing" in an id buffer.
 NO_OWNER = -1
@@ -241,6 +242,7 @@ class _Builder:
         self.cartons: list[Carton] = []
         self.props: list[Prop] = []
         self._next_prop = -2
+        self._next_carton = 0  # ids stay unique when an unsupported carton is taken away again
 
     def _prop(self, kind: str, surfaces: list[Surface], hard_negative: bool = False) -> int:
         owner = self._next_prop
@@ -328,6 +330,7 @@ class _Builder:
             z += h + rng.uniform(0.0, 0.004)
         if not layers:
             return z0
+        first_carton = len(self.cartons)
         # The top layer is often part-picked: columns missing from one end or here and there.
         top_missing = set()
         if rng.random() < 0.6:
@@ -350,7 +353,25 @@ class _Builder:
                         right_edge_m[row] = self._carton(x, wi, front_y + row * (d + 0.005), d, z, h, li, row, col,
                                                          right_edge_m[row], may_tilt=top_layer)
                 x += wi + gap
+        self._drop_unsupported(first_carton)
         return layers[-1][0] + layers[-1][1]
+
+    def _drop_unsupported(self, first: int) -> None:
+        """Take away front-row cartons (from index `first` on) left hanging over a pulled-out one: one stays only
+        if the front-row cartons in the layer below carry at least SUPPORTED_FRACTION of its width."""
+        mine = self.cartons[first:]
+        kept: list[Carton] = []
+        for carton in sorted(mine, key=lambda c: c.layer):
+            x0, x1 = carton.T_world_carton[0, 3] - carton.size_m[0] / 2, carton.T_world_carton[0, 3] + carton.size_m[0] / 2
+            if carton.layer > 0 and carton.row == 0:  # rows behind rest on cartons never built: nothing sees them
+                below = [c for c in kept if c.layer == carton.layer - 1 and c.row == 0]
+                carried = sum(max(0.0, min(x1, c.T_world_carton[0, 3] + c.size_m[0] / 2)
+                                  - max(x0, c.T_world_carton[0, 3] - c.size_m[0] / 2)) for c in below)
+                if carried < SUPPORTED_FRACTION * (x1 - x0):
+                    continue
+            kept.append(carton)
+        survivors = {id(c) for c in kept}
+        self.cartons[first:] = [c for c in mine if id(c) in survivors]  # creation order (and ids) kept
 
     def _carton(self, x_left, width, y_front, depth, z_bottom, height, layer, row, col, clear_of_x_m: float,
                 may_tilt: bool) -> float:
@@ -379,7 +400,8 @@ class _Builder:
             corner = corner_index((sx, -1, 1))
             dents[corner] = np.array([-sx * rng.uniform(0.01, 0.04), rng.uniform(0.01, 0.04), -rng.uniform(0.01, 0.05)])
         style = textures.carton_style(rng)
-        carton_id = len(self.cartons)
+        carton_id = self._next_carton
+        self._next_carton += 1
 
         def texture_for(face):
             return lambda w_px, h_px, texel_m: textures.cardboard(style, face, w_px, h_px, texel_m)

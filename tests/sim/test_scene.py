@@ -7,7 +7,7 @@ import pytest
 
 from sim.errors import SimError
 from sim.rig import StereoRig
-from sim.scene import MIN_GAP_M, SceneConfig, generate_scene
+from sim.scene import MIN_GAP_M, SUPPORTED_FRACTION, SceneConfig, generate_scene
 
 N_SEEDS = 40
 
@@ -100,11 +100,21 @@ def test_pallets_racks_and_hard_negatives(scenes):
     assert all(surface.translucent == (p.kind == "film") for s in scenes for p in s.props for surface in p.surfaces)
 
 
+def _x_span(c):
+    return c.T_world_carton[0, 3] - c.size_m[0] / 2, c.T_world_carton[0, 3] + c.size_m[0] / 2
+
+
 def test_cartons_rest_on_something(scenes):
     for s in scenes:
         for c in s.cartons:
-            bottom = c.corners_world_m()[:, 2].min()
-            assert bottom >= 0.14  # on a pallet (or on cartons), never sunk into the floor
+            assert c.corners_world_m()[:, 2].min() >= 0.14  # on a pallet (or on cartons), never in the floor
+            if c.row != 0 or c.layer == 0:
+                continue
+            # a front carton is carried by the front cartons under it: none hangs over a pulled-out one
+            x0, x1 = _x_span(c)
+            below = [_x_span(o) for o in s.cartons if o.row == 0 and o.layer == c.layer - 1]
+            carried = sum(max(0.0, min(x1, b1) - max(x0, b0)) for b0, b1 in below)
+            assert carried >= SUPPORTED_FRACTION * (x1 - x0) - 1e-9, (s.seed, c.carton_id)
 
 
 def test_generation_is_deterministic_and_seeded(rig):

@@ -121,8 +121,11 @@ def test_disparity_at_true_face_centres(rig, renders):
             ui, vi = int(round(u)), int(round(v))
             if not (half + 2 < ui < rig.width - half - 3 and half + 2 < vi < rig.height - half - 3):
                 continue
-            if not np.all(render.left.owner[vi - half : vi + half + 1, ui - half : ui + half + 1] == truth.carton_id):
-                continue  # the whole window must be this face
+            ur, vr = (int(round(x)) for x in truth.right.face_centre_px)
+            if not (np.all(render.left.owner[vi - half : vi + half + 1, ui - half : ui + half + 1] == truth.carton_id)
+                    and np.all(render.right.owner[vr - half : vr + half + 1, ur - half - 2 : ur + half + 3]
+                               == truth.carton_id)):
+                continue  # the whole window must be this face, in both eyes (a neighbour may hide it on one side)
             measured = measure_disparity(left, right, u, v, half=half)
             errors.append(measured - rig.disparity_px(truth.face_centre_cam_m[2]))
     assert len(errors) >= 15
