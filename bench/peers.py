@@ -26,6 +26,11 @@ from edge_runtime.letterbox import letterbox, to_blob
 PEERS = ("bare_ort", "opencv_dnn", "naive")
 
 
+def detections_per_image(fn, images: list[np.ndarray]) -> list[int]:
+    """How many detections a peer's detect function finds on each image (to show it does the same work)."""
+    return [len(fn(img)) for img in images]
+
+
 def _timed(fn, inputs: list, n: int, warmup: int) -> list[float]:
     for i in range(warmup):
         fn(inputs[i % len(inputs)])
@@ -54,13 +59,14 @@ class BareOrt:
 
 
 def opencv_dnn(model_path: Path, images: list[np.ndarray], n: int, warmup: int, threads: int,
-               conf_thres: float = 0.25, iou_thres: float = 0.45) -> list[float]:
-    """ms per frame through OpenCV's DNN module: letterbox, blobFromImage, forward, decode, NMSBoxes."""
+               conf_thres: float = 0.25, iou_thres: float = 0.45) -> tuple[list[float], list[int]]:
+    """ms per frame through OpenCV's DNN module (letterbox, blobFromImage, forward, decode, NMSBoxes), and
+    the detections per image."""
     meta = Detector(model_path, threads=1).meta
     cv2.setNumThreads(threads)
     net = cv2.dnn.readNetFromONNX(str(model_path))  # CPU, OpenCV's own backend: the defaults
 
-    def detect(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def detect(img: np.ndarray) -> np.ndarray:
         padded, _lb = letterbox(img, meta.imgsz_hw, color=meta.letterbox_color)
         net.setInput(cv2.dnn.blobFromImage(padded, 1 / 255, swapRB=True))
         raw = net.forward()[0]  # (N, 5 + nc)
@@ -69,14 +75,15 @@ def opencv_dnn(model_path: Path, images: list[np.ndarray], n: int, warmup: int, 
         xywh, scores = raw[keep, :4], scores[keep]
         boxes = np.column_stack((xywh[:, 0] - xywh[:, 2] / 2, xywh[:, 1] - xywh[:, 3] / 2, xywh[:, 2], xywh[:, 3]))
         idx = cv2.dnn.NMSBoxes(boxes.tolist(), scores.tolist(), conf_thres, iou_thres)
-        return boxes[np.asarray(idx, dtype=int).reshape(-1)], scores
+        return boxes[np.asarray(idx, dtype=int).reshape(-1)]
 
-    return _timed(detect, images, n, warmup)
+    return _timed(detect, images, n, warmup), detections_per_image(detect, images)
 
 
 def naive(model_path: Path, images: list[np.ndarray], n: int, warmup: int,
-          conf_thres: float = 0.25, iou_thres: float = 0.45) -> list[float]:
-    """ms per frame of the tutorial-style pipeline described in the module docstring."""
+          conf_thres: float = 0.25, iou_thres: float = 0.45) -> tuple[list[float], list[int]]:
+    """ms per frame of the tutorial-style pipeline described in the module docstring, and its detections
+    per image."""
     session = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
     inp = session.get_inputs()[0]
     size_h, size_w = int(inp.shape[2]), int(inp.shape[3])
@@ -104,7 +111,7 @@ def naive(model_path: Path, images: list[np.ndarray], n: int, warmup: int,
                 kept.append(c)
         return kept
 
-    return _timed(detect, images, n, warmup)
+    return _timed(detect, images, n, warmup), detections_per_image(detect, images)
 
 
 def _iou(a: list[float], b: list[float]) -> float:

@@ -218,12 +218,17 @@ def _overlap_section(r: dict[str, Any]) -> str:
 
 def _peer_section(r: dict[str, Any]) -> str:
     out = ["## Peers (same ONNX file, same frames, same run)", "",
-           "| peer | p50 ms | p99 ms | ratio | ratio means |", "|---|---|---|---|---|"]
+           "| peer | p50 ms | p99 ms | ratio | ratio means | detections per image |", "|---|---|---|---|---|---|"]
+    ours = r["peers"]["bare_ort"].get("detections_per_image")
     for name, p in r["peers"].items():
         if p.get("error"):
-            out.append(f"| {name} | n/a | n/a | n/a | could not run: {p['error']} |")
+            out.append(f"| {name} | n/a | n/a | n/a | could not run: {p['error']} | |")
             continue
-        out.append(f"| {name} | {_f(p['p50'], 2)} | {_f(p['p99'], 2)} | {_f(p['ratio'], 3)} | {p['ratio_means']} |")
+        counts = p.get("detections_per_image") or []
+        same = "coldpick's Detector" if name == "bare_ort" else (
+            f"same as coldpick on {sum(a == b for a, b in zip(counts, ours or []))}/{len(counts)} images")
+        out.append(f"| {name} | {_f(p['p50'], 2)} | {_f(p['p99'], 2)} | {_f(p['ratio'], 3)} | {p['ratio_means']} | "
+                   f"{', '.join(map(str, counts))} ({same}) |")
     out += ["", "bare_ort is `session.run` alone, configured as the loop's Detector: the floor. opencv_dnn is "
             "`cv2.dnn.readNetFromONNX` + `blobFromImage` + `forward` + `NMSBoxes`. naive is the tutorial pipeline: "
             "default `InferenceSession`, new arrays and float64 maths every frame, NMS as a Python loop.", ""]

@@ -214,8 +214,10 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
         result["loop_overlap"] = loop_run(opts.model, frames, opts, overlap=True)
 
     progress("peers: bare ONNX Runtime, OpenCV DNN, naive")
+    ours = peers.detections_per_image(
+        lambda img: bare.detector.detect(img, conf_thres=0.25, iou_thres=0.45)[0], lefts)
     peer_ms = {
-        "bare_ort": bare.ms,
+        "bare_ort": (bare.ms, ours),
         "opencv_dnn": _or_error(lambda: peers.opencv_dnn(opts.model, lefts, opts.peer_frames, opts.warmup,
                                                          opts.threads)),
         "naive": peers.naive(opts.model, lefts, opts.peer_frames, opts.warmup),
@@ -277,10 +279,11 @@ def _peer_table(peer_ms: dict[str, Any], loop: dict) -> dict[str, dict]:
                                         loop["samples_ms"]["nms"])))
     e2e_p50 = loop["e2e_ms"]["p50"]
     out = {}
-    for name, ms in peer_ms.items():
-        if isinstance(ms, dict):
-            out[name] = {"p50": None, "ratio": None, **ms}
+    for name, timed in peer_ms.items():
+        if isinstance(timed, dict):
+            out[name] = {"p50": None, "ratio": None, **timed}
             continue
+        ms, counts = timed
         s = stats(ms)
         if name == "bare_ort":
             out[name] = {"p50": s["p50"], "p99": s["p99"], "ratio": round(e2e_p50 / s["p50"], 3),
@@ -289,6 +292,7 @@ def _peer_table(peer_ms: dict[str, Any], loop: dict) -> dict[str, dict]:
             out[name] = {"p50": s["p50"], "p99": s["p99"], "ratio": round(s["p50"] / detect_p50, 3),
                          "ratio_means": "peer p50 / coldpick letterbox+infer+nms p50 (per frame)",
                          "coldpick_detect_p50": round(detect_p50, 2)}
+        out[name]["detections_per_image"] = counts
     return out
 
 
