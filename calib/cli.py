@@ -102,8 +102,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="", help="ONNX model for --boxes model")
     p.add_argument("--rig", default="zed2i", choices=RIGS, help="sim rig that renders the scenes")
     p.add_argument("--calib", default="", help="calibration file to locate with (default: the rig's exact one)")
-    p.add_argument("--min-confidence", type=float, default=0.5,
-                   help="reject matches below this confidence, as the planner does (default 0.5)")
+    p.add_argument("--min-confidence", type=float, default=None,
+                   help="count matches below this confidence as not located (default: [planner] min_confidence)")
     p.add_argument("--json", metavar="FILE", help="write the full report (every sample) as JSON")
     p.add_argument("--plot", metavar="FILE", help="write error-vs-distance scatter plots (PNG; needs matplotlib)")
 
@@ -233,7 +233,7 @@ def _cmd_locate_bench(args) -> int:
     options = BenchOptions(
         scenes=args.scenes, seed=args.seed, distance_m=tuple(_floats(args.distance, 2, "--distance")),
         conditions=args.conditions, methods=tuple(_names(args.methods)), boxes=tuple(_names(args.boxes)),
-        model=args.model, rig=args.rig, calibration=args.calib, min_confidence=args.min_confidence,
+        model=args.model, rig=args.rig, calibration=args.calib, min_confidence=_min_confidence(args),
     )
     from sim.effects import Conditions
     from sim.errors import SimError
@@ -252,6 +252,14 @@ def _cmd_locate_bench(args) -> int:
         plot_report(report, args.plot)
         print(f"wrote {args.plot}")
     return 0
+
+
+def _min_confidence(args) -> float:
+    if args.min_confidence is not None:
+        return args.min_confidence
+    from edge_runtime.config import load_config
+
+    return load_config().planner.min_confidence  # what the loop's planner picks by
 
 
 def _names(text: str) -> list[str]:

@@ -46,7 +46,7 @@ class BenchOptions:
     model: str = ""  # ONNX model for boxes "model"
     rig: str = "zed2i"  # sim rig rendering the scenes: calib.sim_rig.RIGS
     calibration: str = ""  # calibration file the runtime uses (default: the rig's exact calibration)
-    min_confidence: float = 0.5  # the locator's (the planner applies [planner] min_confidence, 0.5, too)
+    min_confidence: float = 0.7  # below it a match counts as not located (the CLI takes [planner] min_confidence)
 
 
 @dataclass
