@@ -94,6 +94,8 @@ class ModelMeta:
         if len(inputs) != 1 or len(inputs[0].shape) != 4:
             raise ModelFileError(f"{where}: expected one (1, 3, H, W) input, got {[i.shape for i in inputs]}")
         in_shape, out_shape = inputs[0].shape, outputs[0].shape
+        if len(out_shape) != 3:  # before anything reads out_shape[2]
+            raise ModelFileError(f"{where}: output shape {out_shape}, expected (1, N, 5+nc)")
         if in_shape[1] not in (3, "3") and isinstance(in_shape[1], int):
             raise ModelFileError(f"{where}: input has {in_shape[1]} channels, expected 3")
         dynamic = not all(isinstance(d, int) for d in in_shape[2:])
@@ -133,8 +135,6 @@ class ModelMeta:
     def _check_graph(self, in_shape, out_shape, where) -> None:
         if self.output_layout != OUTPUT_LAYOUT:
             raise ModelFileError(f"{where}: output layout {self.output_layout!r}, this runtime decodes {OUTPUT_LAYOUT!r}")
-        if len(out_shape) != 3:
-            raise ModelFileError(f"{where}: output shape {out_shape}, expected (1, N, 5+nc)")
         if isinstance(out_shape[2], int) and out_shape[2] != 5 + self.nc:
             raise ModelFileError(f"{where}: output has {out_shape[2]} values per box but metadata names "
                                  f"{self.nc} classes (expected {5 + self.nc})")

@@ -111,3 +111,32 @@ def test_default_model_path_says_how_to_get_one():
     else:
         with pytest.raises(ModelFileError, match="coldpick export"):
             default_model_path()
+
+
+def test_truncated_or_foreign_onnx_is_refused_in_one_line(exported, tmp_path):
+    data = exported["rich"].read_bytes()
+    cut = tmp_path / "cut.onnx"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelFileError, match="cannot load it as a model"):
+        Detector(cut)
+    # A valid ONNX that is not a detector: one (1, 3, 8, 8) input, an (1, 10) output.
+    graph = onnx.helper.make_graph(
+        [onnx.helper.make_node("ReduceMean", ["images"], ["logits"], axes=[2, 3], keepdims=0)], "classifier",
+        [onnx.helper.make_tensor_value_info("images", onnx.TensorProto.FLOAT, [1, 3, 8, 8])],
+        [onnx.helper.make_tensor_value_info("logits", onnx.TensorProto.FLOAT, [1, 3])],
+    )
+    foreign = tmp_path / "classifier.onnx"
+    onnx.save(onnx.helper.make_model(graph, opset_imports=[onnx.helper.make_opsetid("", 17)]), str(foreign))
+    with pytest.raises(ModelFileError, match=r"output shape \[1, 3\], expected \(1, N, 5\+nc\)"):
+        Detector(foreign)
+
+
+def test_a_newer_metadata_format_or_layout_is_refused(exported, tmp_path):
+    for key, value, message in [("coldpick_format", "2", "metadata format 2"),
+                                ("output_layout", "yolov8:(1,4+nc,N)", "this runtime decodes")]:
+        proto = onnx.load(str(exported["rich"]))
+        next(p for p in proto.metadata_props if p.key == key).value = value
+        bad = tmp_path / f"{key}.onnx"
+        onnx.save(proto, str(bad))
+        with pytest.raises(ModelFileError, match=message):
+            Detector(bad)
