@@ -29,7 +29,10 @@ import numpy as np
 
 from edge_runtime.capture import Capture, FrameTimeout, SourceEnded, StereoFrame
 from edge_runtime.config import Config
-from edge_runtime.plan import Choice, EnvelopeError, PickOutcome, Picker, StopRequested, Target, choose_target
+from edge_runtime.errors import ColdpickError
+from edge_runtime.plan import (
+    Choice, EnvelopeError, McuNotReady, PickOutcome, Picker, StopRequested, Target, choose_target,
+)
 from firmware_protocol.errors import CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed
 
 log = logging.getLogger("coldpick.loop")
@@ -37,6 +40,12 @@ log = logging.getLogger("coldpick.loop")
 # A located face within this of a true face centre is that carton (for the error against truth).
 TRUTH_MATCH_RADIUS_M = 0.15
 STAGES = ("capture", "rectify", "letterbox", "infer", "nms", "locate", "plan")
+# Faults (watchdog, stall, limit) the loop clears by itself before it gives up: more means a real problem.
+MAX_FAULTS_IN_ROW = 3
+
+
+class McuFaultPersists(ColdpickError):
+    """The MCU keeps faulting however often the loop clears it: a person must look at the machine."""
 
 
 @dataclass
@@ -118,6 +127,8 @@ class Counters:
     wrong_carton: int = 0  # sim only: the cup gripped another carton than the one the located face is nearest
     link_faults: int = 0
     mcu_resets: int = 0
+    mcu_faults: int = 0  # FAULT states cleared by the loop (RESET, re-home)
+    estops: int = 0  # times a latched e-stop was found
     rehomes: int = 0
 
 
@@ -223,6 +234,8 @@ class EdgeLoop:
         self.report = RunReport()
         self.skipped_world_m: list[np.ndarray] = []
         self.gripped: list[int] = []  # carton ids the emulator's cup took, in order (sim + emu only)
+        self.estop_latched = False  # seen latched at the last look; no pick starts while it is
+        self._faults_in_row = 0
         self._settled_at = 0.0  # monotonic s when the last pick ended; older frames show the old stack
         self._ready_sent = False
         self._status_mark = (0.0, 0)  # (monotonic s, frames) when STATUS was last sent, for its FPS
@@ -234,7 +247,7 @@ class EdgeLoop:
         bounded = frames is not None or picks is not None
         c = self.report.counters
         try:
-            self._home()
+            self._start_up()
             while True:
                 if self.stop.is_set():
                     raise StopRequested("stop requested")
@@ -243,6 +256,9 @@ class EdgeLoop:
                     break
                 if picks is not None and c.picks_ok + c.picks_failed >= picks:
                     self.report.stop_reason = f"{picks} pick attempts done"
+                    break
+                if bounded and self.estop_latched:
+                    self.report.stop_reason = "e-stop latched on the MCU"
                     break
                 limit = self.config.planner.empty_frames_to_stop
                 if bounded and limit and c.empty_frames >= limit:
@@ -331,12 +347,15 @@ class EdgeLoop:
             log.debug("frame %d was captured before the last pick ended; taking a newer one", frame.seq)
 
     def _pick(self, target: Target, aimed_at: str | None, age_ms: float, truth_known: bool, ids: list[str],
-              faces_world_m: np.ndarray) -> PickRecord:
+              faces_world_m: np.ndarray) -> PickRecord | None:
         c, r = self.report.counters, self.report
         t0 = time.monotonic()
         gripped_before = len(self.gripped)
         try:
             outcome = self.picker.pick(target)
+        except McuNotReady as exc:
+            self._make_ready(exc.status)  # no pick was started: nothing to count but the fault
+            return None
         except McuResetDetected as exc:
             outcome = self._after_reset(exc, t0)
         except (MotionFailed, CommandFailed, EnvelopeError) as exc:
@@ -351,6 +370,7 @@ class EdgeLoop:
         self._settled_at = time.monotonic()
         if outcome.ok:
             c.picks_ok += 1
+            self._faults_in_row = 0
         else:
             c.picks_failed += 1
             if outcome.reason == "no vacuum seal":
@@ -388,6 +408,14 @@ class EdgeLoop:
         self._home()
         return PickOutcome(False, "MCU reset mid-cycle", 0, time.monotonic() - t0)
 
+    def _start_up(self) -> None:
+        """Home, after clearing a fault the MCU kept from before (the host went away: WATCHDOG)."""
+        status = self.link.get_status()
+        if status.state in ("FAULT", "ESTOP"):
+            self._make_ready(status)
+        else:
+            self._home()
+
     def _home(self) -> None:
         for attempt in range(3):
             try:
@@ -403,8 +431,12 @@ class EdgeLoop:
         raise LinkError("could not home the gantry after 3 tries")
 
     def _recover_after_failure(self) -> None:
-        """After a failed pick: vent unless a carton is held, and make sure the gantry is at rest."""
+        """After a failed pick: clear an MCU fault, or stop the gantry and vent unless a carton is held."""
         try:
+            status = self.link.get_status()
+            if status.state in ("FAULT", "ESTOP"):
+                self._make_ready(status)  # the MCU has stopped the motors itself
+                return
             self.picker.safe_stop()
             if not self.picker.holding:
                 self.link.suction(False)
@@ -412,9 +444,46 @@ class EdgeLoop:
             self.report.counters.mcu_resets += 1
             log.warning("MCU reset after a failed pick (%s); re-homing", exc)
             self._home()
+        except CommandFailed as exc:
+            log.error("MCU refused a command while recovering: %s", exc)
         except LinkError as exc:
             self.report.counters.link_faults += 1
             log.error("link fault while recovering: %s", exc)
+
+    def _make_ready(self, status: Any) -> None:
+        """Get an MCU that is faulted, or not homed, back to picking; never clears an e-stop.
+
+        A fault (watchdog, stall, limit...) is cleared with RESET and the gantry re-homed, at most
+        MAX_FAULTS_IN_ROW times without a good pick in between. A latched e-stop is left for an operator
+        (console reset, then home); until then no pick starts, and a bounded run ends.
+        """
+        c = self.report.counters
+        faults = ", ".join(status.faults) or status.state
+        if status.state == "ESTOP" or "ESTOP" in status.faults:
+            if not self.estop_latched:
+                c.estops += 1
+                log.error("e-stop latched on the MCU: nothing moves until an operator clears it (reset, then home)")
+            self.estop_latched = True
+            return
+        self.estop_latched = False
+        if status.state == "FAULT":
+            c.mcu_faults += 1
+            self._faults_in_row += 1
+            if self._faults_in_row > MAX_FAULTS_IN_ROW:
+                raise McuFaultPersists(f"the MCU faulted {self._faults_in_row} times without a good pick in "
+                                       f"between (last: {faults}); not clearing it again")
+            log.warning("MCU fault %s (%s): clearing it and re-homing", faults,
+                        "a carton is held" if self.picker.holding else "no carton held")
+            try:
+                self.link.reset()
+            except CommandFailed as exc:
+                log.error("MCU fault %s cannot be cleared yet (%s); trying again next frame", faults, exc)
+                return
+        else:
+            log.warning("MCU not homed (state %s): homing", status.state)
+        self._home()
+        if self.picker.holding:
+            self.picker.put_down()
 
     def _tool_world_m(self) -> np.ndarray | None:
         """Where the tool is (3,) world m; None (counted, logged) when the MCU does not answer."""

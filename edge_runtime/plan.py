@@ -41,6 +41,15 @@ class StopRequested(Exception):
     """SIGINT/SIGTERM (or the operator) asked the loop to stop; motion has been stopped."""
 
 
+class McuNotReady(Exception):
+    """The MCU is in FAULT or ESTOP, or not homed, so a pick was not started; `status` says why."""
+
+    def __init__(self, status: Any):
+        why = ", ".join(status.faults) or ("not homed" if not status.homed else "no fault bits")
+        super().__init__(f"MCU in {status.state} ({why})")
+        self.status = status
+
+
 @dataclass(frozen=True)
 class Target:
     """The carton to pick: its row in the frame's detections and the points of the sequence (world m)."""
@@ -173,7 +182,10 @@ class Picker:
         t0 = time.monotonic()
         steps: dict[str, float] = {}
         p = self.planner
-        tool = self.tool_world_m()
+        status = self.last_status = self.link.get_status()
+        if status.state in ("FAULT", "ESTOP") or not status.homed:
+            raise McuNotReady(status)  # nothing sent: the MCU would refuse every move
+        tool = np.asarray(status.position_um, dtype=np.float64) / 1e6
 
         def step(name: str, fn: Any, *args: Any) -> Any:
             ts = time.monotonic()
@@ -221,6 +233,15 @@ class Picker:
         if not released:
             log.warning("vacuum did not fall within %.1f s of venting", p.vacuum_timeout_s)
         return PickOutcome(True, "ok", grasps, time.monotonic() - t0, steps)
+
+    def put_down(self) -> None:
+        """Carry a held carton to the place position and release it (after a fault was cleared)."""
+        p = self.planner
+        self.move(p.place_world_m, p.travel_speed_m_s, "carry the held carton to the place position")
+        self.link.suction(False)
+        if not self._wait_vacuum(False, p.vacuum_timeout_s):
+            log.warning("vacuum did not fall within %.1f s of venting", p.vacuum_timeout_s)
+        self.holding = False
 
     def safe_stop(self, settle_s: float = 3.0) -> None:
         """Stop the motors and wait for them to come to rest; suction is left as it is (a held carton stays held)."""

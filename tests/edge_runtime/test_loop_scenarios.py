@@ -22,16 +22,31 @@ import pytest
 from edge_runtime.config import load_config, to_toml
 from edge_runtime.model_files import shipped_model_path
 from edge_runtime.run_cli import build_loop
+from firmware_protocol.codec import FAULT
 
 ROOT = Path(__file__).resolve().parents[2]
-MODEL = shipped_model_path()
-pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason=f"no shipped model at {MODEL} yet (helper D ships it)")
+# The shipped model; COLDPICK_TEST_MODEL points the scenarios at another ONNX file (a candidate being trained).
+MODEL = Path(os.environ.get("COLDPICK_TEST_MODEL") or shipped_model_path())
+pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason=f"no model at {MODEL} (models/weights/ ships it)")
 
-FAST = {"link.emulator_time_scale": 25.0}
+FAST = {"link.emulator_time_scale": 25.0, "model.path": str(MODEL)}
 
 
 def config_for(source: str = "sim", **overrides):
     return load_config(overrides={"source.url": source, **FAST, **overrides})
+
+
+def executed_twice(emulator) -> list:
+    """Commands the firmware ran again (a retransmit executed): the same seq executed twice in a row."""
+    twice, last = [], None
+    for e in emulator.log_entries():
+        if e.kind == "boot":
+            last = None
+        elif e.kind == "exec" and e.name not in ("HELLO", "HEARTBEAT"):
+            if last is not None and last.seq == e.seq:
+                twice.append(e)
+            last = e
+    return twice
 
 
 @pytest.fixture
@@ -45,12 +60,12 @@ def make_loop():
 
 def test_full_pick_cycle_removes_the_picked_cartons_from_the_stack(make_loop):
     loop, scene, emulator = make_loop()
-    before = len(scene.remaining())
+    before = len(scene.remaining)
     records = []
     report = loop.run(picks=3, on_pick=records.append)
     summary = report.summary()
     assert summary["picks_ok"] == 3 and summary["picks_failed"] == 0
-    assert len(scene.remaining()) == before - 3
+    assert len(scene.remaining) == before - 3
     assert len({r.carton for r in records}) == 3  # three different cartons
     assert all(r.error_mm is not None and r.error_mm < 30 for r in records)
     assert summary["loc_error_mm"]["n"] > 0 and summary["loc_error_mm"]["mean"] < 20
@@ -61,6 +76,21 @@ def test_full_pick_cycle_removes_the_picked_cartons_from_the_stack(make_loop):
     assert len(grips) == 3 and len(emulator.log_entries("release")) == 3
     status = loop.link.get_status()
     assert not status.suction_on and not status.moving
+    assert not executed_twice(emulator)
+    moves = [np.array([e.values[k] for k in ("x_um", "y_um", "z_um")]) / 1e6
+             for e in emulator.log_entries("exec") if e.name == "MOVE_TO"]
+    assert all(loop.config.workspace.contains(m) for m in moves)
+
+
+def test_a_noisy_line_retransmits_but_never_runs_a_command_twice(make_loop):
+    # 0.5% of bytes dropped or flipped each way: frames are lost and retransmitted, picks still succeed.
+    loop, _, emulator = make_loop(**{"link.url": "emu?noise=0.005&seed=5", "link.max_tries": 8})
+    report = loop.run(picks=2)
+    link = report.summary()["link"]
+    assert report.counters.picks_ok == 2
+    assert link["retransmits"] > 0 and link["crc_errors"] + link["cobs_errors"] + link["dropped_bytes"] > 0
+    assert emulator.counters()["duplicates"] > 0  # a retransmit reached the MCU twice and was recognised
+    assert not executed_twice(emulator)
 
 
 def test_vacuum_failure_is_retried_then_the_carton_is_skipped(make_loop):
@@ -82,7 +112,7 @@ def test_vacuum_failure_is_retried_then_the_carton_is_skipped(make_loop):
     assert records[0].outcome.reason == "no vacuum seal" and records[0].outcome.grasps == attempts
     assert c.skipped_cartons == 1 and c.grasp_retries == attempts - 1
     assert records[0].carton not in {r.carton for r in records[1:]}  # skipped means never tried again
-    assert porous[0] in {t.carton_id for t in scene.remaining()}
+    assert porous[0] in scene.remaining
 
 
 def test_camera_dropout_then_recovery(make_loop):
@@ -113,9 +143,73 @@ def test_mcu_reset_mid_cycle_rehomes_and_continues(make_loop):
     assert len(emulator.log_entries("boot")) >= 2
 
 
-def run_coldpick(tmp_path, args, wait_for: str, then_sleep_s: float):
-    """Start `coldpick run`, wait for a log line, send SIGTERM; return (rc, stdout, stderr)."""
-    config = load_config(overrides={"link.emulator_time_scale": 2.0})
+def trip_watchdog(link) -> None:
+    """Go silent past the MCU's watchdog (a host that hung): it stops the motors and latches WATCHDOG."""
+    link.set_heartbeat(False)
+    deadline = time.monotonic() + 5
+    while not link.emulator.mcu.faults & FAULT["WATCHDOG"] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    link.set_heartbeat(True)
+
+
+def test_a_watchdog_fault_is_cleared_and_the_gantry_rehomed_at_start_and_between_picks(make_loop):
+    loop, _, emulator = make_loop()
+    trip_watchdog(loop.link)  # left over from a host that went away: the service was restarted
+    records = []
+
+    def on_pick(record):
+        records.append(record)
+        if len(records) == 1:
+            trip_watchdog(loop.link)  # the host stalls between two picks
+
+    report = loop.run(picks=3, on_pick=on_pick)
+    c = report.counters
+    assert [r.outcome.ok for r in records] == [True, True, True]  # no pick was lost to the faults
+    assert c.mcu_faults == 2 and c.rehomes == 2 and c.picks_failed == 0
+    resets = [e for e in emulator.log_entries("exec") if e.name == "RESET"]
+    assert len(resets) == 2 and len(emulator.log_entries("grip")) == 3
+
+
+def test_a_latched_estop_is_never_cleared_by_the_loop(make_loop):
+    loop, _, emulator = make_loop()
+    records = []
+
+    def on_pick(record):
+        records.append(record)
+        loop.link.estop()  # someone hits the e-stop after the first pick
+
+    report = loop.run(picks=3, on_pick=on_pick)
+    assert len(records) == 1 and report.stop_reason == "e-stop latched on the MCU"
+    assert report.counters.estops == 1
+    executed = [e.name for e in emulator.log_entries("exec")]
+    assert "RESET" not in executed and "MOVE_TO" not in executed[executed.index("ESTOP"):]
+    assert loop.link.get_status().state == "ESTOP"
+
+
+def bare_copy(model: Path, out: Path) -> Path:
+    """The same graph with only yolov5's own metadata (stride and names), as an ONNX exported elsewhere."""
+    import onnx
+
+    m = onnx.load(str(model))
+    del m.metadata_props[:]
+    onnx.helper.set_model_props(m, {"stride": "32", "names": "{0: 'carton'}"})
+    onnx.save(m, str(out))
+    return out
+
+
+def test_a_bare_yolov5_onnx_runs_the_loop_too(make_loop, tmp_path):
+    loop, _, _ = make_loop(**{"model.path": str(bare_copy(MODEL, tmp_path / "bare.onnx"))})
+    meta = loop.perceive.detector.meta
+    assert meta.bare and meta.stride == 32 and meta.names == ("carton",)
+    records = []
+    report = loop.run(picks=2, on_pick=records.append)
+    assert report.counters.picks_ok == 2
+    assert all(r.error_mm is not None and r.error_mm < 30 for r in records)
+
+
+def run_coldpick(tmp_path, args, wait_for: str, then_sleep_s: float, signum=signal.SIGTERM):
+    """Start `coldpick run`, wait for a log line, send a signal; return (rc, stdout, stderr)."""
+    config = load_config(overrides={"link.emulator_time_scale": 2.0, "model.path": str(MODEL)})
     path = tmp_path / "coldpick.toml"
     path.write_text(to_toml(config))
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -130,18 +224,21 @@ def run_coldpick(tmp_path, args, wait_for: str, then_sleep_s: float):
             break
     assert any(wait_for in line for line in seen), "".join(seen)
     time.sleep(then_sleep_s)
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(signum)
     out, err = proc.communicate(timeout=30)
     return proc.returncode, out, "".join(seen) + err
 
 
-@pytest.mark.parametrize("moment, holding", [("travel to the carton", False), ("carton held", True)])
-def test_sigterm_mid_move_stops_safely_and_exits_zero(tmp_path, moment, holding):
-    rc, out, err = run_coldpick(tmp_path, ["--picks", "5", "--json"], wait_for=moment, then_sleep_s=0.3)
+@pytest.mark.parametrize("moment, holding, signum", [("travel to the carton", False, signal.SIGTERM),
+                                                     ("carton held", True, signal.SIGTERM),
+                                                     ("carton held", True, signal.SIGINT)])
+def test_a_signal_mid_move_stops_safely_and_exits_zero(tmp_path, moment, holding, signum):
+    rc, out, err = run_coldpick(tmp_path, ["--picks", "5", "--json"], wait_for=moment, then_sleep_s=0.3,
+                                signum=signum)
     assert rc == 0, err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["stop_reason"].startswith("stopped"), summary["stop_reason"]
     final = summary["final_status"]
     assert final["moving"] is False
     assert final["suction_on"] is holding and final["vacuum_ok"] is holding
-    assert "SIGTERM received" in err and "link closed" in err
+    assert f"{signal.Signals(signum).name} received" in err and "link closed" in err

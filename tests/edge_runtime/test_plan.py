@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from edge_runtime.config import load_config
-from edge_runtime.plan import EnvelopeError, Picker, StopRequested, choose_target
+from edge_runtime.plan import EnvelopeError, McuNotReady, Picker, StopRequested, choose_target
 from firmware_protocol.emulator import EmulatorOptions
 from firmware_protocol.link import open_link
 
@@ -172,10 +172,9 @@ def test_stop_request_mid_move_stops_the_motors_and_keeps_a_held_carton(emu_link
 
     def stop_when_carrying():
         deadline = time.monotonic() + 20
-        while not grips and time.monotonic() < deadline:
-            time.sleep(0.01)
-        time.sleep(0.15)  # on the way back out with the carton
-        stop.set()
+        while not (grips and picker.holding) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        stop.set()  # on the way back out with the carton
 
     threading.Thread(target=stop_when_carrying, daemon=True).start()
     with pytest.raises(StopRequested):
@@ -185,3 +184,31 @@ def test_stop_request_mid_move_stops_the_motors_and_keeps_a_held_carton(emu_link
     status = link.get_status()
     assert not status.moving and status.suction_on and status.vacuum_ok
     assert any(e.name == "STOP" for e in link.emulator.log_entries("exec"))
+
+
+def test_a_faulted_or_unhomed_mcu_gets_no_pick_started(emu_link):
+    link, _, _ = emu_link(face_probe())
+    picker = Picker(link, PLANNER, WORKSPACE)
+    with pytest.raises(McuNotReady, match="not homed"):
+        picker.pick(choose(np.array([FACE]), tool=np.array(PLANNER.place_world_m)).target)
+    picker.home()
+    target = target_for(FACE, picker)
+    link.estop()
+    with pytest.raises(McuNotReady, match="ESTOP") as info:
+        picker.pick(target)
+    assert info.value.status.state == "ESTOP"
+    assert not [e for e in link.emulator.log_entries("exec") if e.name == "MOVE_TO"]  # nothing was sent
+
+
+def test_put_down_carries_a_held_carton_to_the_place_position_and_releases_it(emu_link):
+    link, grips, releases = emu_link(face_probe())
+    picker = Picker(link, PLANNER, WORKSPACE)
+    picker.home()
+    target = target_for(FACE, picker)
+    picker.move(target.contact_world_m, PLANNER.approach_speed_m_s, "approach")
+    link.suction(True)
+    assert picker._wait_vacuum(True, 2.0)
+    picker.holding = True
+    picker.put_down()
+    assert not picker.holding and [c for c, _ in releases] == ["carton-1"]
+    np.testing.assert_allclose(releases[0][1], PLANNER.place_world_m, atol=2e-3)
