@@ -25,7 +25,7 @@ from sim.geometry import Surface, box_corners, box_surfaces, corner_index, sheet
 from sim.rig import StereoRig, invert_pose, make_pose, rotation_xyz_deg, transform_points
 
 MIN_GAP_M = 0.001  # the least air between neighbouring cartons in a row
-SUPPORTED_FRACTION = 0.6  # of a carton's width that must rest on cartons below it
+SUPPORTED_FRACTION = 0.6  # of a carton's footprint that must rest on cartons below it
 
 # Prop owner ids are negative; -1 means "nothing" in an id buffer.
 NO_OWNER = -1
@@ -331,6 +331,7 @@ class _Builder:
         if not layers:
             return z0
         first_carton = len(self.cartons)
+        hidden: list[tuple[int, tuple[float, float], tuple[float, float]]] = []  # (layer, x span, y span)
         # The top layer is often part-picked: columns missing from one end or here and there.
         top_missing = set()
         if rng.random() < 0.6:
@@ -349,27 +350,40 @@ class _Builder:
                     front_missing = front_missing or (row == 0 and missing)
                     # A back-row carton boxed in on every side can never be seen: skip it unless asked.
                     seen = top_layer or front_missing or col in (0, len(widths) - 1) or cfg.keep_hidden
+                    y_row = front_y + row * (d + 0.005)
                     if not missing and (row == 0 or seen):
-                        right_edge_m[row] = self._carton(x, wi, front_y + row * (d + 0.005), d, z, h, li, row, col,
+                        right_edge_m[row] = self._carton(x, wi, y_row, d, z, h, li, row, col,
                                                          right_edge_m[row], may_tilt=top_layer)
+                    elif not missing:  # there, but never built: it still carries what is stacked on it
+                        hidden.append((li, (x, x + wi), (y_row, y_row + d)))
                 x += wi + gap
-        self._drop_unsupported(first_carton)
+        self._drop_unsupported(first_carton, hidden)
         return layers[-1][0] + layers[-1][1]
 
-    def _drop_unsupported(self, first: int) -> None:
-        """Take away front-row cartons (from index `first` on) left hanging over a pulled-out one: one stays only
-        if the front-row cartons in the layer below carry at least SUPPORTED_FRACTION of its width."""
+    def _drop_unsupported(self, first: int, hidden: list) -> None:
+        """Take away cartons (from index `first` on) left hanging over a pulled-out one, as a picked column: one
+        stays only if the cartons in the layer below (built or hidden) carry SUPPORTED_FRACTION of its footprint."""
+        def footprint(c: Carton):
+            x, y = c.T_world_carton[0, 3], c.T_world_carton[1, 3]
+            w, d = c.size_m[0] / 2, c.size_m[1] / 2
+            return (x - w, x + w), (y - d, y + d)
+
+        def overlap(a, b) -> float:
+            return max(0.0, min(a[1], b[1]) - max(a[0], b[0]))
+
         mine = self.cartons[first:]
+        supports: dict[int, list] = {}
+        for layer, xs, ys in hidden:
+            supports.setdefault(layer, []).append((xs, ys))
         kept: list[Carton] = []
         for carton in sorted(mine, key=lambda c: c.layer):
-            x0, x1 = carton.T_world_carton[0, 3] - carton.size_m[0] / 2, carton.T_world_carton[0, 3] + carton.size_m[0] / 2
-            if carton.layer > 0 and carton.row == 0:  # rows behind rest on cartons never built: nothing sees them
-                below = [c for c in kept if c.layer == carton.layer - 1 and c.row == 0]
-                carried = sum(max(0.0, min(x1, c.T_world_carton[0, 3] + c.size_m[0] / 2)
-                                  - max(x0, c.T_world_carton[0, 3] - c.size_m[0] / 2)) for c in below)
-                if carried < SUPPORTED_FRACTION * (x1 - x0):
+            xs, ys = footprint(carton)
+            if carton.layer > 0:
+                carried = sum(overlap(xs, bx) * overlap(ys, by) for bx, by in supports.get(carton.layer - 1, []))
+                if carried < SUPPORTED_FRACTION * (xs[1] - xs[0]) * (ys[1] - ys[0]):
                     continue
             kept.append(carton)
+            supports.setdefault(carton.layer, []).append((xs, ys))
         survivors = {id(c) for c in kept}
         self.cartons[first:] = [c for c in mine if id(c) in survivors]  # creation order (and ids) kept
 

@@ -100,21 +100,30 @@ def test_pallets_racks_and_hard_negatives(scenes):
     assert all(surface.translucent == (p.kind == "film") for s in scenes for p in s.props for surface in p.surfaces)
 
 
-def _x_span(c):
-    return c.T_world_carton[0, 3] - c.size_m[0] / 2, c.T_world_carton[0, 3] + c.size_m[0] / 2
+def _footprint(c):
+    x, y, w, d = c.T_world_carton[0, 3], c.T_world_carton[1, 3], c.size_m[0] / 2, c.size_m[1] / 2
+    return (x - w, x + w), (y - d, y + d)
 
 
-def test_cartons_rest_on_something(scenes):
+def _overlap(a, b):
+    return max(0.0, min(a[1], b[1]) - max(a[0], b[0]))
+
+
+def test_cartons_rest_on_something(rig, scenes):
     for s in scenes:
+        assert all(c.corners_world_m()[:, 2].min() >= 0.14 for c in s.cartons)  # on a pallet, never in the floor
+    # with the hidden back rows built too: every carton above the first layer is carried by the layer below,
+    # none hangs over a pulled-out one
+    config = SceneConfig(keep_hidden=True)
+    for seed in range(15):
+        s = generate_scene(rig, seed, config)
         for c in s.cartons:
-            assert c.corners_world_m()[:, 2].min() >= 0.14  # on a pallet (or on cartons), never in the floor
-            if c.row != 0 or c.layer == 0:
+            if c.layer == 0:
                 continue
-            # a front carton is carried by the front cartons under it: none hangs over a pulled-out one
-            x0, x1 = _x_span(c)
-            below = [_x_span(o) for o in s.cartons if o.row == 0 and o.layer == c.layer - 1]
-            carried = sum(max(0.0, min(x1, b1) - max(x0, b0)) for b0, b1 in below)
-            assert carried >= SUPPORTED_FRACTION * (x1 - x0) - 1e-9, (s.seed, c.carton_id)
+            xs, ys = _footprint(c)
+            below = [_footprint(o) for o in s.cartons if o.layer == c.layer - 1]
+            carried = sum(_overlap(xs, bx) * _overlap(ys, by) for bx, by in below)
+            assert carried >= SUPPORTED_FRACTION * (xs[1] - xs[0]) * (ys[1] - ys[0]) - 1e-9, (seed, c.carton_id)
 
 
 def test_generation_is_deterministic_and_seeded(rig):
