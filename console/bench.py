@@ -19,16 +19,11 @@ from __future__ import annotations
 
 import json
 import os
-import secrets
-import socket
 import subprocess
 import sys
-import tempfile
 import threading
 import time
-from contextlib import ExitStack
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -102,13 +97,6 @@ def tree_cpu_s(root_pid: int) -> float:
     return total
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class _Instrumented:
     """Wraps the loop's perception and console publish to time them, without changing what they do."""
 
@@ -162,35 +150,15 @@ const [cmd, n, gapMs, done] = arguments;
 def run_bench(config_path: str | None, *, model: str | None, rounds: int, frames: int,
               commands: int, log: Any = print) -> dict[str, Any]:
     """Run the alternating blocks and the command timings; returns the report as a plain dict."""
-    from console.auth import user_line
-    from console.headless import HeadlessConsole, chromium_missing
-    from edge_runtime.config import load_config
-    from edge_runtime.errors import ColdpickError
-    from edge_runtime.run_cli import build_loop
+    from console.session import console_session
 
-    missing = chromium_missing()
-    if missing:
-        raise ColdpickError(f"console bench needs a headless browser: {missing}")
-    with ExitStack() as stack:
-        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="coldpick-console-bench-")))
-        user, password = "bench", secrets.token_urlsafe(12)
-        (tmp / "users").write_text(user_line(user, password) + "\n")
-        port = free_port()
-        overrides: dict[str, Any] = {
-            "console.enabled": True, "console.port": port, "console.users_file": str(tmp / "users"),
-            "console.audit_log": str(tmp / "audit.jsonl"),
-        }
-        if model:
-            overrides["model.path"] = str(Path(model).resolve())
-        config = load_config(config_path, overrides)
-        loop = build_loop(config, stack, threading.Event())
+    with console_session(config_path, model=model) as session:
+        config, loop, page, url = session.config, session.loop, session.page, session.url
+        user, password = session.user, session.password
         bridge = loop.bridge
         loop.control.mode = "manual"  # perceive every frame, pick nothing: the same work in every arm
         probe = _Instrumented(loop)
-        url = f"http://127.0.0.1:{port}/"
-        page = stack.enter_context(HeadlessConsole(url, timeout_s=60.0))
         browser_pid = page.driver.service.process.pid
-        page.login(user, password)
         log(f"console bench: {config.model.path or 'shipped model'}, source {config.source.url}, "
             f"link {config.link.url}; {rounds} rounds x {len(ARMS)} blocks x {frames} frames")
         loop.run(frames=5)  # warm-up: first frames, caches, the page's clock sync
@@ -257,16 +225,20 @@ def _stop_viewer(proc: subprocess.Popen) -> dict[str, Any]:
 
 
 def _time_commands(loop: Any, page: Any, n: int) -> dict[str, list[dict[str, Any]]]:
-    """Click-to-verdict times from the page while the loop runs: a queued command (mode), an urgent one (stop)."""
+    """Click-to-verdict times from the page while the loop runs (manual mode): suction off is queued for the
+    loop thread (taken at its next frame), mode is a switch and stop is urgent (both taken at once)."""
     runner = threading.Thread(target=loop.run, kwargs={"frames": loop.report.counters.frames + 10**6},
                               name="bench-loop", daemon=True)
     runner.start()
     try:
-        page.driver.set_script_timeout(120)
+        page.driver.set_script_timeout(300)
         # 0.3 s apart: under the control rate limit (5/s), so none is refused for speed.
         return {
-            "mode": page.driver.execute_async_script(TIME_COMMANDS, {"action": "mode", "mode": "manual"}, n, 300),
-            "stop": page.driver.execute_async_script(TIME_COMMANDS, {"action": "stop"}, n, 100),
+            "suction_off (queued)": page.driver.execute_async_script(
+                TIME_COMMANDS, {"action": "suction", "on": False}, n, 300),
+            "mode (switch)": page.driver.execute_async_script(
+                TIME_COMMANDS, {"action": "mode", "mode": "manual"}, n, 300),
+            "stop (urgent)": page.driver.execute_async_script(TIME_COMMANDS, {"action": "stop"}, n, 100),
         }
     finally:
         loop.stop.set()

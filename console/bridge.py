@@ -10,10 +10,10 @@ The loop, on its own thread, once per frame:
 that work later, and only while a browser is watching. The loop must not modify a published array
 afterwards (every stage already returns fresh arrays).
 
-Stop and e-stop must not wait for a pick cycle to finish, so the loop may pass `urgent=`, a
-thread-safe callable that the HTTP thread calls at once for those two actions. Every other command
-waits in a queue for the loop thread. A command that waits longer than its deadline expires
-unexecuted: a jog clicked five seconds ago must never run now.
+Stop, e-stop, and the mode and system switches must not wait for a pick cycle (or a slow frame) to
+finish, so the loop may pass `urgent=`, a thread-safe callable that the HTTP thread calls at once for
+those four actions. Every other command waits in a queue for the loop thread. A command that waits
+longer than its deadline expires unexecuted: a jog clicked five seconds ago must never run now.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Collection, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -35,8 +35,9 @@ from edge_runtime.errors import ColdpickError
 log = logging.getLogger("coldpick.console")
 
 # Actions the console can send, and the arguments each carries (validated by console.commands).
-URGENT_ACTIONS = frozenset({"stop", "estop"})
-SWITCH_ACTIONS = frozenset({"mode", "system"})  # flags only: safe to take while the loop waits on a motion
+URGENT_ACTIONS = frozenset({"stop", "estop"})  # never rate limited
+SWITCH_ACTIONS = frozenset({"mode", "system"})  # flags (and a stop when they take over from the loop)
+IMMEDIATE_ACTIONS = URGENT_ACTIONS | SWITCH_ACTIONS  # run on the HTTP thread at once, not queued
 MANUAL_ACTIONS = frozenset({"jog", "goto", "suction", "home"})
 ALWAYS_ACTIONS = frozenset({"mode", "stop", "estop", "reset", "system"})
 ACTIONS = MANUAL_ACTIONS | ALWAYS_ACTIONS
@@ -146,13 +147,12 @@ class ConsoleBridge:
             self.counters["published"] += 1
             self._new_snapshot.notify_all()
 
-    def take_commands(self, only: Collection[str] | None = None) -> list[Command]:
-        """Drain the queue (or only these actions) for the loop thread; expired ones are resolved, not returned."""
+    def take_commands(self) -> list[Command]:
+        """Drain the queue for the loop thread; expired commands are resolved as such and not returned."""
         now = time.monotonic()
         with self._lock:
-            pending = [c for c in self._queue if only is None or c.action in only]
-            for cmd in pending:
-                self._queue.remove(cmd)
+            pending = list(self._queue)
+            self._queue.clear()
         live = []
         for cmd in pending:
             if now > cmd.deadline:
@@ -161,9 +161,9 @@ class ConsoleBridge:
                 live.append(cmd)
         return live
 
-    def dispatch(self, handler: Handler, only: Collection[str] | None = None) -> int:
-        """Run the queued commands (or only these actions) through the loop's handler on this thread; how many ran."""
-        commands = self.take_commands(only)
+    def dispatch(self, handler: Handler) -> int:
+        """Run every queued command through the loop's handler on this thread; returns how many ran."""
+        commands = self.take_commands()
         for cmd in commands:
             self._run(handler, cmd)
         return len(commands)
@@ -190,7 +190,7 @@ class ConsoleBridge:
         """Hand a validated command to the loop: urgent ones run now, the rest are queued."""
         now = time.monotonic()
         cmd = Command(action, args, user, next(self._command_ids), now, now + self.command_timeout_s)
-        if action in URGENT_ACTIONS and self._urgent is not None:
+        if action in IMMEDIATE_ACTIONS and self._urgent is not None:
             self._run(self._urgent, cmd)
             return cmd
         with self._lock:

@@ -14,6 +14,10 @@ chromium and chromium-driver), the video's delay from capture to the browser, an
 
     coldpick console bench                                   shipped model, sim camera, emulator
     coldpick console bench --model /tmp/m.onnx --rounds 6 --json --out docs/console_bench.json
+
+`screenshot` renders the page from a real session (a few automatic picks, then Manual and a jog):
+
+    coldpick console screenshot --out docs/console.png
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from console.errors import ConsoleError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """`coldpick console hash-password ...`."""
+    """`coldpick console hash-password | bench | screenshot ...`."""
     sub = parser.add_subparsers(dest="console_command", metavar="<action>", required=True)
     hp = sub.add_parser("hash-password", help="hash an operator's password into a users-file line",
                         description="Hash an operator's password (salted scrypt) into a `user:hash` line.")
@@ -38,16 +42,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     hp.add_argument("--file", type=Path, help="users file to add the line to (created 0600; a same-named user is replaced)")
     hp.add_argument("--password-stdin", action="store_true", help="read the password from the first line of stdin")
     b = sub.add_parser("bench", help="the console's cost to the loop, video delay and command round trip",
-                       description="Run the real loop in manual mode in alternating blocks, console off / console on "
-                                   "with a headless Chromium watching, and report the loop's e2e latency in each "
-                                   "(budget: +5 % at p50), the video delay capture -> browser and command round trips.")
+                       description="Run the real loop in manual mode in alternating blocks: console off, console on "
+                                   "with a remote viewer's traffic (another process), console on with a headless "
+                                   "Chromium drawing the page; report the loop's e2e latency in each (budget: +5 % at "
+                                   "p50), the video delay capture -> viewer and click-to-verdict command times.")
     b.add_argument("--config", metavar="FILE", help="TOML config overriding the embedded defaults (model, source, link)")
     b.add_argument("--model", metavar="ONNX", help="the model to run (default: [model] path, else the shipped one)")
-    b.add_argument("--rounds", type=int, default=4, help="rounds of one off and one on block each (default 4)")
+    b.add_argument("--rounds", type=int, default=4, help="rounds of one block per arm each (default 4)")
     b.add_argument("--frames", type=int, default=40, help="frames per block (default 40)")
     b.add_argument("--commands", type=int, default=20, help="timed commands of each kind (default 20)")
     b.add_argument("--json", action="store_true", help="print the report as one JSON object on the last line")
     b.add_argument("--out", type=Path, metavar="FILE", help="also write the JSON report to FILE")
+    sh = sub.add_parser("screenshot", help="a PNG of the whole console page from a real session",
+                        description="Run the real loop with the console on: a few automatic picks, then Manual and "
+                                    "a 10 mm jog; save the whole page as seen by a headless Chromium.")
+    sh.add_argument("--out", type=Path, required=True, metavar="PNG", help="where to write the picture")
+    sh.add_argument("--config", metavar="FILE", help="TOML config overriding the embedded defaults")
+    sh.add_argument("--model", metavar="ONNX", help="the model to run (default: [model] path, else the shipped one)")
+    sh.add_argument("--picks", type=int, default=2, help="automatic pick attempts before taking over (default 2)")
+    sh.add_argument("--seed", type=int, help="the synthetic scene (default: [source] seed)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -56,6 +69,13 @@ def main(args: argparse.Namespace) -> int:
         return _hash_password(args)
     if args.console_command == "bench":
         return _bench(args)
+    if args.console_command == "screenshot":
+        from console.screenshot import take_screenshot
+
+        out = take_screenshot(args.config, args.out, model=args.model, picks=args.picks, seed=args.seed,
+                              log=lambda line: print(line, file=sys.stderr))
+        print(f"wrote {out}")
+        return 0
     raise ConsoleError(f"unknown console action {args.console_command!r}")
 
 

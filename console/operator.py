@@ -5,7 +5,7 @@ checked move (the planner's envelope check, then the link, exactly the path auto
 gives the bridge its two entry points:
 
     control = OperatorControl(link, move=picker.move, standoff_m=cfg.planner.standoff_m)   # plan.Picker.move
-    bridge = ConsoleBridge(urgent=control.urgent)       # stop / e-stop, from the HTTP thread, at once
+    bridge = ConsoleBridge(urgent=control.urgent)       # stop, e-stop, mode, system: from the HTTP thread, at once
     ...
     bridge.dispatch(control.handle)                     # every frame, on the loop thread
     if control.auto_enabled: ...pick as usual...
@@ -24,7 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from console.bridge import MANUAL_ACTIONS, SWITCH_ACTIONS, Command, link_error_types
+from console.bridge import IMMEDIATE_ACTIONS, MANUAL_ACTIONS, Command, link_error_types
 from console.errors import CommandRefused
 from edge_runtime.errors import ColdpickError
 
@@ -60,28 +60,49 @@ class OperatorControl:
     def auto_enabled(self) -> bool:
         """True when the loop may pick on its own: system on and auto mode."""
         with self._lock:
-            return self.system_on and self.mode == "auto"
+            return self.auto_enabled_locked()
+
+    def auto_enabled_locked(self) -> bool:
+        return self.system_on and self.mode == "auto"
 
     # ---- entry points ------------------------------------------------------------------------
 
     def urgent(self, cmd: Command) -> str:
-        """Stop or e-stop now, from any thread (the link serialises its commands).
+        """Stop, e-stop, mode and the system switch, now, from any thread (the link serialises its commands).
 
-        A pick in progress then sees its motion end short and fails the usual way (MotionFailed).
+        None of them waits for the loop: they set a flag and, where they take the gantry away from the
+        automatic loop, stop the motion; a pick in progress then ends short and fails the usual way
+        (MotionFailed), with suction kept. While the controller homes (the loop's start-up, a re-home) the
+        switches leave the homing be: it ends, and the loop then stays idle in manual or with the system off.
         """
-        if cmd.action == "estop":
+        action, args = cmd.action, cmd.args
+        if action == "estop":
             self.link.estop()
             return "e-stop latched on the controller; Reset clears it"
+        if action == "stop":
+            self.link.stop()
+            return "motion stopped"
+        with self._lock:
+            before = self.auto_enabled_locked()
+            if action == "mode":
+                self.mode = args["mode"]
+            elif action == "system":
+                self.system_on = args["on"]
+            else:
+                raise CommandRefused(f"{action!r} is not an immediate action")
+            taken_away = before and not self.auto_enabled_locked()
+        what = f"mode {self.mode}" if action == "mode" else f"system {'on' if self.system_on else 'off'}"
+        if not taken_away:
+            return what
+        if self._status().state == "HOMING":
+            return f"{what}: homing finishes first, then the loop stays idle"
         self.link.stop()
-        return "motion stopped"
+        return f"{what}: automatic motion stopped, suction kept as it was"
 
     def while_busy(self, bridge: Any) -> None:
-        """While the loop waits on a motion (no frames then): the operator's switches, and a fresh controller status.
+        """While the loop waits on a motion (no frames then): a fresh controller status for the console.
 
-        Mode and the system switch only set flags, and stop the motion when they take the gantry away from
-        the automatic loop, which ends a pick the usual way; so they may run inside a pick. Not while the
-        controller homes: the loop's homing (at start, after a reset) must finish. Everything else waits for
-        the next frame. At most every BUSY_PERIOD_S, so a wait's 20 Hz tick costs one STATUS at 5 Hz.
+        At most every BUSY_PERIOD_S, so a wait's 20 Hz tick costs the link one STATUS at 5 Hz.
         """
         now = time.monotonic()
         if now - self._t_busy < BUSY_PERIOD_S:
@@ -92,29 +113,16 @@ class OperatorControl:
         except (ColdpickError, *link_error_types()) as exc:
             log.debug("no controller status while busy: %s", exc)
             return
-        if status.state != "HOMING" and bridge.dispatch(self.handle, only=SWITCH_ACTIONS):
-            status = self._status()
         bridge.update_status(mcu=status, link=self.link.stats, mode=self.mode, system_on=self.system_on)
 
     def handle(self, cmd: Command) -> str:
         """Run one operator command on the loop thread; raises CommandRefused (or the link's error) to refuse."""
         action, args = cmd.action, cmd.args
-        if action in ("stop", "estop"):
+        if action in IMMEDIATE_ACTIONS:
             return self.urgent(cmd)
         if action == "reset":
             self.link.reset()
             return "controller reset; home before moving"
-        if action == "system":
-            return self._system(args["on"])
-        if action == "mode":
-            with self._lock:
-                taking_over = self.mode == "auto" and args["mode"] == "manual"
-                self.mode = args["mode"]
-            if taking_over:
-                # The operator takes over now: an automatic pick in progress ends at a stop (suction kept).
-                self.link.stop()
-                return "mode manual: any automatic motion stopped, suction kept as it was"
-            return f"mode {args['mode']}"
         if action in MANUAL_ACTIONS:
             self._require_manual(action)
             if action == "suction":
@@ -131,14 +139,6 @@ class OperatorControl:
         raise CommandRefused(f"unknown action {action!r}")
 
     # ---- commands ----------------------------------------------------------------------------
-
-    def _system(self, on: bool) -> str:
-        with self._lock:
-            self.system_on = on
-        if on:
-            return "system on"
-        self.link.stop()
-        return "system off: motion stopped, suction kept as it was"
 
     def _jog(self, axis: str, step_m: float) -> str:
         target_world_m = np.array(self._tool_world_m(), dtype=np.float64)

@@ -180,11 +180,13 @@ class ConsoleServer:
 
 
 def plain(obj: Any) -> Any:
-    """Dataclasses, mappings, numpy arrays and scalars as JSON-ready values; NaN and inf become null."""
+    """Dataclasses (their as_dict() if they have one), mappings, arrays and scalars as JSON values; NaN -> null."""
     if obj is None or isinstance(obj, (bool, str, int)):
         return obj
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
+    if callable(getattr(obj, "as_dict", None)):  # e.g. LinkStats: counters and RTT percentiles, not raw samples
+        return plain(obj.as_dict())
     if is_dataclass(obj) and not isinstance(obj, type):
         return plain(asdict(obj))
     if isinstance(obj, dict) or hasattr(obj, "items"):

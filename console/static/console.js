@@ -227,6 +227,10 @@ function estopOf(mcu) {
 }
 
 const STALE_MS = 1000;
+// Counters that grow in normal work; any other counter above zero is shown as a fault.
+const NEUTRAL_COUNTERS = new Set(["frames", "detections", "picks_ok", "rehomes", "low_confidence", "outside_envelope",
+  "empty_frames", "frames_before_settle"]);
+const STAGE_ORDER = ["capture", "rectify", "letterbox", "infer", "nms", "locate", "plan"];  // the loop's order
 function render(s) {
   if (s.seq === null) return;
   state.mode = s.mode;
@@ -271,7 +275,9 @@ function render(s) {
 
   const timing = [];
   const win = s.stage_window_ms || {};
-  for (const [stage, ms] of Object.entries(s.stage_ms || {})) {
+  const stageMs = s.stage_ms || {};
+  const stages = STAGE_ORDER.filter((k) => k in stageMs).concat(Object.keys(stageMs).filter((k) => !STAGE_ORDER.includes(k)));
+  for (const [stage, ms] of stages.map((k) => [k, stageMs[k]])) {
     const tr = document.createElement("tr");
     const w = win[stage] || {};
     for (const v of [stage, fmt(ms, 1), fmt(w.p50, 1), fmt(w.p95, 1)]) {
@@ -287,7 +293,7 @@ function render(s) {
     ["video delay p95 ms", fmt(stats.delayP95, 0), false],
     ["  of which in server p50", fmt(stats.serverAgeP50, 0), false],
     ["frames shown", String(stats.frames), false],
-    ...Object.entries(s.counters || {}).map(([k, v]) => [k, scalar(v), v > 0 && k !== "frames"]),
+    ...Object.entries(s.counters || {}).map(([k, v]) => [k, scalar(v), v > 0 && !NEUTRAL_COUNTERS.has(k)]),
   ]);
 
   const queue = (s.pick_queue || []).map((q) => {

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from console.auth import hash_password
-from console.bench import free_port
+from console.session import free_port
 from console.bridge import Command, ConsoleBridge, Snapshot
 from console.config import ConsoleSettings
 from console.server import ConsoleServer

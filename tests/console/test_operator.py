@@ -126,6 +126,7 @@ def test_the_console_sees_the_gantry_move_while_the_loop_waits_on_it(real_time_l
     client = env.client
     client.login()
     assert client.command({"action": "mode", "mode": "manual"})[0] == 200
+    wait_for(lambda: state(env)["seq"] is not None, "the first frame")
     wait_for(lambda: at_rest(env), "the gantry at rest")
     x_m = env.link.emulator.position_world_m()[0]
     step_m = 0.1 if x_m < 1.2 else -0.1  # 2 s at the jog speed of 0.05 m/s

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 
 
 def test_page_and_assets_are_served_with_a_strict_policy(console_env):
@@ -153,6 +155,17 @@ def test_state_reports_the_snapshot(console_env):
     assert s["detections"] == [{"det": 0, "xyxy_px": [100.0, 100.0, 300.0, 260.0], "conf": 0.9, "cls": "carton",
                                 "xyz_world_m": [1.0, 2.0, 1.5]}]
     assert s["fps"] > 5 and s["stage_window_ms"]["infer"]["p50"] == 10.0
+
+
+def test_link_stats_reach_the_page_as_counters_and_percentiles():
+    """The link's stats object keeps up to 4096 raw RTT samples; the page gets its as_dict() summary."""
+    from console.server import plain
+    from firmware_protocol.link import LinkStats
+
+    stats = LinkStats()
+    stats.rtt_s.extend([0.001, 0.002, 0.003])
+    shown = plain(stats)
+    assert "rtt_s" not in shown and shown["rtt_samples"] == 3 and shown["rtt_p50_ms"] == pytest.approx(2.0)
 
 
 def test_frames_are_jpegs_stamped_with_capture_time(console_env):
