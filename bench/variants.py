@@ -13,8 +13,10 @@ This module needs torch (the export extra); `coldpick bench` itself does not.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
+import os
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -62,9 +64,27 @@ def read_manifest(cache_dir: Path) -> dict[str, dict]:
 
 
 def _write_manifest(cache_dir: Path, entries: dict[str, dict]) -> None:
-    tmp = Path(cache_dir) / (MANIFEST + ".tmp")
+    tmp = Path(cache_dir) / (MANIFEST + f".{os.getpid()}.tmp")
     tmp.write_text(json.dumps(entries, indent=1, sort_keys=True))
     tmp.replace(Path(cache_dir) / MANIFEST)
+
+
+@contextmanager
+def _manifest_lock(cache_dir: Path):
+    """Serialise read-modify-write of the manifest between builds running at the same time."""
+    with open(Path(cache_dir) / (MANIFEST + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _add_entry(cache_dir: Path, name: str, entry: dict) -> None:
+    with _manifest_lock(cache_dir):
+        entries = read_manifest(cache_dir)
+        entries[name] = entry
+        _write_manifest(cache_dir, entries)
 
 
 def calibration_frames(cache_dir: Path, count: int = CALIB_FRAMES) -> Path:
@@ -148,9 +168,7 @@ def _build(cache_dir, name, variant, base_variant, scale, imgsz_hw, precision, w
     add_gflops(cache_dir / name, gflops, params, origin)
     built = BuiltModel(name, variant, scale, tuple(imgsz_hw), precision, round(gflops, 4), params, origin,
                        round(time.monotonic() - t0, 1))
-    entries = read_manifest(cache_dir)  # re-read: another build may have added entries meanwhile
-    entries[name] = asdict(built)
-    _write_manifest(cache_dir, entries)
+    _add_entry(cache_dir, name, asdict(built))
     log.info("built %s: %.2f GFLOPs, %.0f s", name, gflops, built.seconds)
     return built
 
@@ -229,9 +247,7 @@ def build_shapes(cache_dir: Path, weights: Path, shapes: list[tuple[int, int]], 
                 report = evaluate_model(Path(cache_dir) / built.name, spec, threads=threads, show_progress=False)
                 entry.update(map50=round(report.metrics.map50, 4), map50_95=round(report.metrics.map50_95, 4),
                              eval=f"sim val seed 1000, {report.metrics.images} images")
-                entries = read_manifest(cache_dir)
-                entries[built.name] = entry
-                _write_manifest(cache_dir, entries)
+                _add_entry(cache_dir, built.name, entry)
             out.append(entry)
             if on_built is not None:
                 on_built(entry)
