@@ -61,6 +61,7 @@ class Surface:
     normal_world: np.ndarray = field(init=False)
     _texture: np.ndarray | None = field(default=None, init=False, repr=False)
     _shade: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = field(default=None, init=False, repr=False)
+    _light_key: tuple | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self):
         self.xyz_world_m = np.asarray(self.xyz_world_m, dtype=np.float64)
@@ -82,9 +83,16 @@ class Surface:
         w, h = self.texture_px
         return w / self.size_m[0], h / self.size_m[1]
 
-    def set_lighting(self, shade: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> None:
-        """Install the scene's Lambertian lighting: shade(xyz_world_m (N, 3), normal (3,)) -> (N,) gain."""
+    def set_lighting(self, shade: Callable[[np.ndarray, np.ndarray], np.ndarray], key=None) -> None:
+        """Install the scene's Lambertian lighting: shade(xyz_world_m (N, 3), normal (3,)) -> (N,) gain.
+
+        `key` names the lighting (lamps, ambient, ...): the same key again keeps the lit raster, so a copy of a
+        scene with a carton taken away does not remake every texture.
+        """
+        if key is not None and key == self._light_key and self._shade is not None:
+            return
         self._shade = shade
+        self._light_key = key
         self._texture = None
 
     def texture(self) -> np.ndarray:

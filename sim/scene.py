@@ -130,8 +130,14 @@ class Scene:
     camera_world_m: np.ndarray
 
     def __post_init__(self):
+        key = self.lighting_key()
         for surface in self.all_surfaces():
-            surface.set_lighting(self.shade)
+            surface.set_lighting(self.shade, key)
+
+    def lighting_key(self) -> tuple:
+        """Everything shade() depends on, as a hashable value."""
+        return (tuple(self.lamps), float(self.ambient), float(self.camera_light),
+                tuple(float(v) for v in self.camera_world_m))
 
     def carton(self, carton_id: int) -> Carton:
         for carton in self.cartons:

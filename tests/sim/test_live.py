@@ -93,3 +93,12 @@ def test_same_seed_same_stack():
     a, b = LiveStack(seed=9, width=320, height=180), LiveStack(seed=9, width=320, height=180)
     fa, fb = a.frame(), b.frame()
     assert np.array_equal(fa[0], fb[0]) and np.array_equal(fa[1], fb[1])
+
+
+def test_a_pick_reuses_every_lit_texture(stack):
+    stack.frame()
+    before = {id(s): s.texture() for s in stack.scene.all_surfaces()}
+    stack.remove(stack.truth().labelled[0].carton_id)
+    stack.frame()
+    after = {id(s): s._texture for s in stack.scene.all_surfaces()}
+    assert all(after[k] is before[k] for k in before)  # the copy without the carton kept the rasters
