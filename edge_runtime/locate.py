@@ -249,8 +249,8 @@ class Locator:
     def _dense(self, gl: np.ndarray, gr: np.ndarray) -> np.ndarray:
         """SGBM disparity (full-res px, NaN invalid) computed on a downscaled pair."""
         s = self.sgbm_scale
-        small_l = cv2.resize(gl, None, fx=s, fy=s, interpolation=cv2.INTER_AREA).astype(np.uint8)
-        small_r = cv2.resize(gr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA).astype(np.uint8)
+        small_l = cv2.resize(gl, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+        small_r = cv2.resize(gr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
         if self._sgbm is None:
             dmin = int(np.floor(self.d_min_px * s))
             ndisp = int(np.ceil((self.d_max_px - self.d_min_px) * s / 16.0)) * 16
@@ -294,9 +294,9 @@ class Locator:
 # --- helpers (image-level) ------------------------------------------------------------------------
 
 def _gray(image: np.ndarray) -> np.ndarray:
-    """(H, W, 3) BGR or (H, W) -> (H, W) float32 grey (float: remap of uint8 rounds to 1/32 px)."""
-    g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-    return g.astype(np.float32)
+    """(H, W, 3) BGR or (H, W) -> (H, W) uint8 grey. The searches run on uint8 (cheaper); the sub-pixel fit
+    converts only its own crops to float (cv2.remap of uint8 would round its output to whole grey levels)."""
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
 def _pyramid(gray: np.ndarray, levels: int = 4) -> list[np.ndarray]:
@@ -357,7 +357,10 @@ def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float,
     """
     x0, y0, x1, y1 = box
     cx, cy = centre_px
-    tmpl = gl[y0:y1, x0:x1]
+    tmpl = gl[y0:y1, x0:x1].astype(np.float32)
+    # The right image's part the warp can reach: the box's rows, from d_init + a margin left of it.
+    c0 = max(0, int(np.floor(x0 - d_init)) - 16)
+    right = gr[y0:y1, c0:x1].astype(np.float32)
     tx = cv2.Sobel(tmpl, cv2.CV_32F, 1, 0, ksize=3) / 8.0  # d/dx, grey levels per px
     flat_tx = np.abs(tx[1:-1, 1:-1]).ravel()
     k = min(n_px, flat_tx.size)
@@ -381,7 +384,8 @@ def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float,
             return None
         # Cubic, not linear: linear interpolation smooths more at half-pixel shifts, biasing the peak
         # toward whole pixels.
-        warped = cv2.remap(gr, map_x, ys, cv2.INTER_CUBIC).ravel().astype(np.float64)
+        warped = cv2.remap(right, map_x - c0, ys - y0, cv2.INTER_CUBIC,
+                           borderMode=cv2.BORDER_REPLICATE).ravel().astype(np.float64)
         wn = (warped - warped.mean()) / (warped.std() + 1e-6)
         r = wn - t
         ncc = 1.0 - 0.5 * float(np.mean(r * r))  # = NCC of the two normalized samples
