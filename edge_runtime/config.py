@@ -77,6 +77,7 @@ class PlannerConfig:
     row_tolerance_m: float = _spec(0.0, 2.0)
     standoff_m: float = _spec(0.02, 1.0)
     press_m: float = _spec(0.0, 0.05)
+    retry_press_step_m: float = _spec(0.0, 0.05)
     place_world_m: tuple[float, float, float] = _spec(-100, 100)
     travel_speed_m_s: float = _spec(0.01, 5.0)
     approach_speed_m_s: float = _spec(0.005, 2.0)

@@ -103,6 +103,7 @@ class PickRecord:
     error_mm: float | None  # located face centre vs that carton's true one; None without truth
     outcome: PickOutcome
     frame_age_ms: float
+    error_xyz_mm: list[float] | None = None  # located minus true face centre, per world axis
     truth_known: bool = False  # the source reports ground truth (the sim)
     aimed_at: str | None = None  # the true carton nearest the located face, when it is not the one gripped
 
@@ -383,15 +384,17 @@ class EdgeLoop:
         if gripped and aimed_at is not None and aimed_at != carton:
             c.wrong_carton += 1
             log.warning("aimed at carton %s but gripped %s", aimed_at, carton)
-        error_mm = None
+        error_mm = error_xyz_mm = None
         if carton in ids:
-            error_mm = float(np.linalg.norm(target.face_world_m - faces_world_m[ids.index(carton)]) * 1e3)
+            error_xyz_mm = (target.face_world_m - faces_world_m[ids.index(carton)]) * 1e3
+            error_mm = float(np.linalg.norm(error_xyz_mm))
             r.pick_error_mm.append(error_mm)
         return PickRecord(
             n=c.picks_ok + c.picks_failed,
             carton=carton or f"det{target.index}",
             xyz_world_m=[round(float(v), 4) for v in target.face_world_m],
             error_mm=round(error_mm, 2) if error_mm is not None else None,
+            error_xyz_mm=[round(float(v), 1) for v in error_xyz_mm] if error_xyz_mm is not None else None,
             outcome=outcome,
             frame_age_ms=round(age_ms, 1),
             truth_known=truth_known,

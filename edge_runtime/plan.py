@@ -10,7 +10,8 @@ The sequence (every point is checked against the envelope before its move is sen
     1. move above: to the standoff, `standoff_m` in front of the face (via the travel plane in front of the stack)
     2. approach along +Y to the face (+ `press_m`), slowly
     3. suction on
-    4. wait for vacuum >= `vacuum_min_kpa`; no seal: vent, back off, retry, and after `attempts` skip the carton
+    4. wait for vacuum >= `vacuum_min_kpa`; no seal: vent, back off, retry `retry_press_step_m` deeper, and
+       after `attempts` skip the carton
     5. retract to the standoff, then to the travel plane
     6. move to the place position
     7. release, and wait for the vacuum to fall
@@ -205,7 +206,10 @@ class Picker:
         grasps = 0
         while not self.holding:
             grasps += 1
-            step("approach", self.move, target.contact_world_m, p.approach_speed_m_s, "approach the face")
+            contact = target.contact_world_m + np.array([0.0, (grasps - 1) * p.retry_press_step_m, 0.0])
+            if not self.workspace.contains(contact):
+                contact = target.contact_world_m
+            step("approach", self.move, contact, p.approach_speed_m_s, "approach the face")
             step("suction", self.link.suction, True)
             sealed = step("vacuum", self._wait_vacuum, True, p.vacuum_timeout_s)
             if sealed:

@@ -197,7 +197,8 @@ def _print_pick(record: PickRecord) -> None:
     o = record.outcome
     x, y, z = record.xyz_world_m
     if record.error_mm is not None:
-        err = f"{record.error_mm:.1f} mm"
+        dx, dy, dz = record.error_xyz_mm
+        err = f"{record.error_mm:.1f} mm (x {dx:+.0f}, y {dy:+.0f}, z {dz:+.0f})"
     else:
         err = (f"n/a (no true carton within {TRUTH_MATCH_RADIUS_M * 1e3:.0f} mm)" if record.truth_known
                else "n/a (the source has no truth)")
