@@ -9,7 +9,7 @@ Everything it installs, relative to the root (`/` on a live box, an image's moun
     etc/systemd/system/multi-user.target.wants/coldpick.service -> ../coldpick.service (enabled at boot)
     etc/udev/rules.d/70-coldpick.rules         /dev/coldpick-mcu and /dev/coldpick-cam
     etc/sysusers.d/coldpick.conf               the `coldpick` system user
-    etc/tmpfiles.d/coldpick.conf               state and logs folders, 30-day cleanup of fault dumps
+    etc/tmpfiles.d/coldpick.conf               state and logs folders, 30-day cleanup of the logs folder
 
 Installing computes a plan of actions against what is already there and applies only those, so a second
 run with the same inputs is an empty plan. A config file with local edits is never overwritten: the new
