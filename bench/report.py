@@ -171,7 +171,7 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
                   if "map50_95_change" in q else "")
         lines.append(f"| INT8 vs FP32, trained weights at {hw} | {q['speedup']:.2f}x faster inference "
                      f"({q['fp32_p50']:.1f} -> {q['int8_p50']:.1f} ms){change} |")
-    lines += ["", _stage_section(r, rel, figures), _overlap_section(r), _peer_section(r), _variant_section(r, rel,
+    lines += ["", _stage_section(r, rel, figures), _overhead_section(r), _overlap_section(r), _peer_section(r), _variant_section(r, rel,
               figures), _ghost_section(r), _shape_section(r), _first_command_section(r), _method_section()]
     return "\n".join(lines).rstrip() + "\n"
 
@@ -194,6 +194,23 @@ def _stage_section(r: dict[str, Any], rel: Path, figures: list[Path]) -> str:
     if any(p.name == "stages.png" for p in figures):
         out += ["", f"![latency histogram per stage]({rel}/stages.png)"]
     return "\n".join(out) + "\n"
+
+
+def _overhead_section(r: dict[str, Any]) -> str:
+    loop, h = r["loop"], r["headline"]
+    e2e = loop["e2e_ms"]["p50"]
+    others = sorted(((loop["stage_ms"][s]["p50"], s) for s in STAGES if s != "infer"), reverse=True)
+    met = h["overhead_ratio"] <= 1.10
+    text = [f"End-to-end p50 {e2e:.1f} ms against bare inference p50 {h['bare_infer_ms']['p50']:.1f} ms: ratio "
+           f"{h['overhead_ratio']:.3f}, so the 10% budget is {'met' if met else 'NOT met'}. "
+           f"By stage p50 (medians do not add up exactly): " +
+           ", ".join(f"{name} {ms:.2f} ms" for ms, name in others) + "."]
+    loc = loop["stage_ms"]["locate"]["p50"]
+    if loop["detections_per_frame"]:
+        text.append(f"Locate handles {loop['detections_per_frame']:.1f} detections a frame, "
+                   f"{loc / loop['detections_per_frame']:.2f} ms each at p50 (its whole-frame grey pyramids "
+                   "included).")
+    return "## What the loop costs beyond inference\n\n" + " ".join(text) + "\n"
 
 
 def _overlap_section(r: dict[str, Any]) -> str:
