@@ -67,6 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--precision", type=_list, default=["fp32", "int8"], help="comma list (default fp32,int8)")
     parser.add_argument("--threads", type=int, default=2, help="cores to pin to and ORT intra-op threads (default 2)")
     parser.add_argument("--frames", type=int, default=200, help="timed loop frames after warm-up (default 200)")
+    parser.add_argument("--variant-runs", type=int, default=40, help="timed inferences per model in the variant "
+                        "table (default 40)")
     parser.add_argument("--json", action="store_true", help="print the headline as one JSON object on the last line")
     parser.add_argument("--report", type=Path, metavar="DIR", help="write bench.json and the PNGs into DIR")
     parser.add_argument("--markdown", type=Path, metavar="FILE", help="with --report or --render: the Markdown page")
@@ -99,8 +101,8 @@ def main(args: argparse.Namespace) -> int:
         for path in write_report(result, args.render.parent, args.markdown):
             print(f"wrote {path}")
         return 0
-    if args.threads < 1 or args.frames < 1:
-        raise BenchError("--threads and --frames must be >= 1")
+    if args.threads < 1 or args.frames < 1 or args.variant_runs < 1:
+        raise BenchError("--threads, --frames and --variant-runs must be >= 1")
     if args.build_variants:
         _build(args)
     opts = _options(args)
@@ -131,7 +133,7 @@ def _options(args: argparse.Namespace):
     from bench.run import BenchOptions
 
     opts = BenchOptions(
-        model=_model_path(args), threads=args.threads, frames=args.frames,
+        model=_model_path(args), threads=args.threads, frames=args.frames, variant_frames=args.variant_runs,
         cache=None if args.no_variants else args.cache, variants=tuple(args.variants), scales=tuple(args.scales),
         sizes=tuple(args.imgsz), precisions=tuple(args.precision), overlap=not args.no_overlap,
         first_command=not args.no_first_command, profile_ops=not args.no_variants, machine_note=args.note,
