@@ -116,7 +116,7 @@ def test_disparity_at_true_face_centres(rig, renders):
         right = cv2.cvtColor(render.right.image, cv2.COLOR_BGR2GRAY)
         for truth in render.truth:
             if truth.dented or truth.left.ignore:
-                continue  # a dent bends the face: its nominal centre is not on the surface
+                continue  # a dent folds the face along a diagonal through the centre: not one plane
             u, v = truth.left.face_centre_px
             ui, vi = int(round(u)), int(round(v))
             if not (half + 2 < ui < rig.width - half - 3 and half + 2 < vi < rig.height - half - 3):
