@@ -115,7 +115,8 @@ class ConsoleBridge:
 
     def __init__(self, *, urgent: Handler | None = None, command_timeout_s: float = 5.0):
         self._lock = threading.Lock()
-        self._new_snapshot = threading.Condition(self._lock)
+        self._new_snapshot = threading.Condition(self._lock)  # notified on every change of what the page shows
+        self._version = 0  # bumped by publish, update_status and event: the page's state long-poll waits on it
         self._latest: Snapshot | None = None
         self._history: collections.OrderedDict[int, Snapshot] = collections.OrderedDict()
         self._publish_times: collections.deque[float] = collections.deque(maxlen=60)
@@ -145,6 +146,7 @@ class ConsoleBridge:
             if snapshot.stage_ms:
                 self._stage_window.append(snapshot.stage_ms)
             self.counters["published"] += 1
+            self._version += 1
             self._new_snapshot.notify_all()
 
     def take_commands(self) -> list[Command]:
@@ -177,12 +179,16 @@ class ConsoleBridge:
         with self._lock:
             if self._latest is not None:
                 self._latest = dataclasses.replace(self._latest, **fields)
+                self._version += 1
+                self._new_snapshot.notify_all()
 
     def event(self, message: str, level: str = "info") -> None:
         """Append a line to the operator's event log (thread-safe; the loop and console both call it)."""
         entry = {"n": next(self._event_seq), "t_wall": time.time(), "level": level, "message": message}
         with self._lock:
             self._events.append(entry)
+            self._version += 1
+            self._new_snapshot.notify_all()
 
     # ---- console side ----------------------------------------------------------------------
 
@@ -226,6 +232,17 @@ class ConsoleBridge:
                     return None
                 self._new_snapshot.wait(left)
             return self._latest
+
+    def wait_changed(self, version: int, timeout_s: float) -> int:
+        """Block until something the page shows changed after `version` (or timeout_s); the current version."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while self._version <= version:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._new_snapshot.wait(left)
+            return self._version
 
     def fps(self) -> float:
         """Publish rate over the last ~60 frames, in frames per second."""

@@ -1,4 +1,4 @@
-"""Operator console tools: the credentials file operators log in with, and the console's bench.
+"""Operator console tools: the operators' credentials file, the console's bench, and its screenshot.
 
 The console itself runs inside `coldpick run` when the config says `[console] enabled = true`;
 it needs a users file of `user:scrypt$...` lines, which `hash-password` writes (mode 0600):
@@ -9,8 +9,9 @@ it needs a users file of `user:scrypt$...` lines, which `hash-password` writes (
 Without --file the line is printed, to paste into a file yourself. An existing user's line is replaced.
 The password is never stored, only its salted scrypt hash; see docs/console.md for TLS deployment.
 
-`bench` measures what the console costs the real loop while a headless Chromium watches (needs Debian's
-chromium and chromium-driver), the video's delay from capture to the browser, and command round trips:
+`bench` measures what the console costs the real loop while an operator watches, from another machine
+(a viewer process making the page's requests) and from a headless Chromium on the box (needs Debian's
+chromium and chromium-driver); the video's delay from capture to the viewer; click-to-verdict times:
 
     coldpick console bench                                   shipped model, sim camera, emulator
     coldpick console bench --model /tmp/m.onnx --rounds 6 --json --out docs/console_bench.json
@@ -41,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     hp.add_argument("--user", required=True, help="operator name (letters, digits, _ . -)")
     hp.add_argument("--file", type=Path, help="users file to add the line to (created 0600; a same-named user is replaced)")
     hp.add_argument("--password-stdin", action="store_true", help="read the password from the first line of stdin")
-    b = sub.add_parser("bench", help="the console's cost to the loop, video delay and command round trip",
+    b = sub.add_parser("bench", help="the console's cost to the loop, the video delay, command round trips",
                        description="Run the real loop in manual mode in alternating blocks: console off, console on "
                                    "with a remote viewer's traffic (another process), console on with a headless "
                                    "Chromium drawing the page; report the loop's e2e latency in each (budget: +5 % at "

@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from console.viewer import STATE_PERIOD_S
 
 PAGE_WIDTH_PX = 1500
 
@@ -46,7 +45,7 @@ def take_screenshot(config_path: str | None, out: Path, *, model: str | None, pi
             height_px = page.driver.execute_script("return document.documentElement.scrollHeight")
             page.driver.set_window_size(PAGE_WIDTH_PX, height_px + 100)
             page.wait_frames(page.stats()["frames"] + 1, timeout_s=120.0)
-            time.sleep(2 * STATE_PERIOD_S)  # the panels catch up with the new frame
+            time.sleep(0.5)  # the panels catch up with the new frame (their long-poll answers at a change)
             out.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(str(out))
         finally:

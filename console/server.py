@@ -11,7 +11,8 @@ Routes (everything under /api except login and session needs a valid session coo
     GET  /api/session           {"authenticated", "user", "csrf"}
     POST /api/login             {"user", "password"} -> session cookie (HttpOnly, SameSite=Strict)
     POST /api/logout
-    GET  /api/state?events_after=N     detections, queue, timings, link, MCU, events (JSON)
+    GET  /api/state?after=V&events_after=N   detections, queue, timings, link, MCU, events (JSON); waits
+                                up to STATE_POLL_S for a change after version V (a long-poll)
     GET  /api/frame?after=SEQ          the next annotated JPEG (long-poll), stamped with capture time
     GET  /api/time                     the server's monotonic clock, for the page's delay measurement
     POST /api/command           {"action": ...} -> the loop's verdict; CSRF header + rate limit
@@ -53,6 +54,9 @@ log = logging.getLogger("coldpick.console")
 COOKIE = "coldpick_session"
 MAX_BODY_BYTES = 4096
 FRAME_POLL_S = 2.0  # a frame long-poll returns 204 after this long with nothing new
+# A state long-poll answers at a change (a frame, a status refresh, an event) or after this long, so the
+# page asks about once per frame, not at a fixed rate: on a slow loop a fixed 4 Hz cost ~10 ms of CPU per frame.
+STATE_POLL_S = 1.0
 STATIC_FILES = {
     "console.js": "text/javascript; charset=utf-8",
     "console.css": "text/css; charset=utf-8",
@@ -320,8 +324,9 @@ class _Handler(BaseHTTPRequestHandler):
         if session is None:
             return self.error_json(HTTPStatus.UNAUTHORIZED, "log in first")
         if url.path == "/api/state":
-            after = _int(query.get("events_after", ["0"])[0])
-            return self.send_json(HTTPStatus.OK, self.console.state(session, after))
+            version = self.console.bridge.wait_changed(_int(query.get("after", ["-1"])[0], default=-1), STATE_POLL_S)
+            state = self.console.state(session, _int(query.get("events_after", ["0"])[0]))
+            return self.send_json(HTTPStatus.OK, {**state, "version": version})
         if url.path == "/api/time":
             return self.send_json(HTTPStatus.OK, {"t_server": time.monotonic()})
         if url.path == "/api/frame":

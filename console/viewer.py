@@ -1,7 +1,7 @@
 """A browser's traffic without the browser, in its own process: the console bench's stand-in for a remote operator.
 
 It logs in and then asks for exactly what console.js asks for: the video as a long-poll of one JPEG per
-request, the state every 250 ms and the server clock now and then. It decodes nothing and draws nothing, so
+request, the state as a long-poll and the server clock now and then. It decodes nothing and draws nothing, so
 the edge box pays only for serving it, as it does for an operator's browser on another machine. Both
 processes read the same CLOCK_MONOTONIC, so the delay from capture to a received JPEG needs no clock sync.
 
@@ -18,7 +18,7 @@ import time
 import urllib.parse
 from typing import Any
 
-STATE_PERIOD_S = 0.25  # console.js polls the state this often
+STATE_GAP_S = 0.1  # console.js asks for the state again this soon after an answer (a long-poll)
 TIME_PERIOD_S = 10.0  # and the server clock this often
 
 
@@ -77,18 +77,19 @@ class Viewer:
         conn.close()
 
     def panels(self) -> None:
-        """Poll the state (and now and then the clock), as the page's state loop does."""
-        conn, after, t_time = self._conn(), 0, 0.0
-        while not self.stop.wait(STATE_PERIOD_S):
+        """Long-poll the state (and now and then the clock), as the page's state loop does."""
+        conn, after, version, t_time = self._conn(), 0, -1, 0.0
+        while not self.stop.wait(STATE_GAP_S):
             try:
                 if time.monotonic() - t_time > TIME_PERIOD_S:
                     for _ in range(5):
                         conn.request("GET", "/api/time", headers={"Cookie": self._cookie})
                         conn.getresponse().read()
                     t_time = time.monotonic()
-                conn.request("GET", f"/api/state?events_after={after}", headers={"Cookie": self._cookie})
+                conn.request("GET", f"/api/state?after={version}&events_after={after}", headers={"Cookie": self._cookie})
                 state = json.loads(conn.getresponse().read())
                 after = max([after] + [e["n"] for e in state.get("events", [])])
+                version = state["version"]
                 self.states += 1
             except (OSError, http.client.HTTPException, ValueError):
                 self.errors += 1

@@ -7,7 +7,7 @@
 const $ = (id) => document.getElementById(id);
 const state = {
   csrf: null, user: null, seq: -1, shownSeq: null, frameSize: null, mode: null,
-  eventsAfter: 0, clockOffsetMs: null, clockRttMs: null, running: false,
+  eventsAfter: 0, version: -1, clockOffsetMs: null, clockRttMs: null, running: false,
 };
 const stats = {
   frames: 0, delays: [], serverAges: [], drawTimes: [], delayP50: null, delayP95: null, serverAgeP50: null,
@@ -155,15 +155,23 @@ $("video").addEventListener("click", (ev) => {
 });
 
 // ---- state --------------------------------------------------------------------------------
+// A long-poll: the server answers when something changed after our version (or after a second), and the
+// page asks again at most every STATE_GAP_MS.
+const STATE_GAP_MS = 100;
 async function stateLoop() {
   while (state.running) {
     try {
-      const res = await api(`/api/state?events_after=${state.eventsAfter}`);
-      if (res.ok) render(await res.json());
+      const res = await api(`/api/state?after=${state.version}&events_after=${state.eventsAfter}`);
+      if (res.ok) {
+        const s = await res.json();
+        state.version = s.version;
+        render(s);
+      }
     } catch (err) {
       stats.errors++;
+      await new Promise((r) => setTimeout(r, 1000));
     }
-    await new Promise((r) => setTimeout(r, 250));
+    await new Promise((r) => setTimeout(r, STATE_GAP_MS));
   }
 }
 

@@ -100,6 +100,32 @@ def test_wait_newer_blocks_until_a_publish():
     assert bridge.wait_newer(1, 2.0).seq == 2
 
 
+def test_the_state_long_poll_wakes_on_a_frame_a_status_refresh_or_an_event():
+    bridge = ConsoleBridge()
+    bridge.publish(_snap(1, mcu={"x": 0}))
+    v = bridge.wait_changed(-1, 0.0)
+    t0 = time.monotonic()
+    assert bridge.wait_changed(v, 0.1) == v and time.monotonic() - t0 >= 0.09  # nothing new: the timeout
+    for change in (lambda: bridge.update_status(mcu={"x": 1}), lambda: bridge.event("hello"),
+                   lambda: bridge.publish(_snap(2))):
+        threading.Timer(0.05, change).start()
+        t0 = time.monotonic()
+        v, before = bridge.wait_changed(v, 5.0), v
+        assert v > before and time.monotonic() - t0 < 2.0
+    assert bridge.latest().seq == 2
+
+
+def test_update_status_keeps_the_frame_and_its_age():
+    bridge = ConsoleBridge()
+    frame = np.zeros((4, 4, 3), np.uint8)
+    bridge.publish(_snap(7, frame_bgr=frame, mcu={"x": 0}))
+    t_capture = bridge.latest().t_capture
+    bridge.update_status(mcu={"x": 5})
+    snap = bridge.latest()
+    assert snap.seq == 7 and snap.frame_bgr is frame and snap.t_capture == t_capture and snap.mcu == {"x": 5}
+    assert bridge.counters["published"] == 1
+
+
 def test_stage_percentiles_and_fps():
     bridge = ConsoleBridge()
     for seq in range(21):
