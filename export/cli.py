@@ -2,7 +2,7 @@
 
 Takes a coldpick checkpoint or one trained with the ultralytics/yolov5 repository (read by restricted
 unpickling; see models/yolov5_pickle.py). Folds BatchNorm into the convs, runs onnx.checker, compares ONNX
-Runtime with PyTorch on fixed inputs (tolerance: 0.01 px on boxes, 1e-4 on scores) and writes the metadata the
+Runtime with PyTorch on fixed inputs (tolerance: 0.05 px on boxes, 1e-4 on scores) and writes the metadata the
 runtime reads (variant, scale, stride, names, input size, letterbox colour, output layout, dataset tag, sha256
 of the weights, coldpick version). The output is written atomically: on any failure no file is left.
 

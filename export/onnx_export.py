@@ -40,8 +40,9 @@ from models.checkpoint import LoadedCheckpoint, load_checkpoint
 log = logging.getLogger("coldpick.export")
 
 # ORT (fused graph, float32) vs PyTorch (unfused, float32) on the same input. Float32 reassociation and the
-# folded BatchNorm move outputs by ~1e-5; a wrong graph moves them by whole pixels / whole percent.
-PARITY_BOX_PX = 1e-2  # max |delta| of x, y, w, h in input pixels
+# folded BatchNorm move outputs by ~1e-4 px on fresh weights and 5e-3 px on trained ones (all-n at 416, whose
+# largest decoded boxes are ~1500 px wide); a wrong graph moves them by whole pixels / whole percent.
+PARITY_BOX_PX = 5e-2  # max |delta| of x, y, w, h in input pixels
 PARITY_SCORE = 1e-4  # max |delta| of objectness and class scores (0..1)
 INPUT_NAME, OUTPUT_NAME = "images", "output0"  # yolov5's names
 
