@@ -10,8 +10,9 @@ The sequence (every point is checked against the envelope before its move is sen
     1. move above: to the standoff, `standoff_m` in front of the face (via the travel plane in front of the stack)
     2. approach along +Y to the face (+ `press_m`), slowly
     3. suction on
-    4. wait for vacuum >= `vacuum_min_kpa`; no seal: vent, back off, retry `retry_press_step_m` deeper, and
-       after `attempts` skip the carton
+    4. wait for vacuum >= `vacuum_min_kpa`; no seal: vent, back off, and retry `retry_press_step_m` deeper,
+       then as much shallower than the first press (the face was farther or nearer than located); after
+       `attempts` grasps skip the carton
     5. retract to the standoff, then to the travel plane
     6. move to the place position
     7. release, and wait for the vacuum to fall
@@ -138,6 +139,12 @@ class PickOutcome:
     steps_s: dict[str, float] = field(default_factory=dict)
 
 
+def probe_offset(grasp: int) -> int:
+    """How many retry steps deeper (+) or shallower (-) grasp 1, 2, 3, 4, 5... presses: 0, +1, -1, +2, -2..."""
+    k = grasp // 2
+    return k if grasp % 2 == 0 else -k
+
+
 def to_um(xyz_world_m: Any) -> tuple[int, int, int]:
     """World metres (3,) -> the wire's int32 micrometres."""
     return tuple(int(round(float(v) * 1e6)) for v in xyz_world_m)
@@ -206,7 +213,7 @@ class Picker:
         grasps = 0
         while not self.holding:
             grasps += 1
-            contact = target.contact_world_m + np.array([0.0, (grasps - 1) * p.retry_press_step_m, 0.0])
+            contact = target.contact_world_m + np.array([0.0, probe_offset(grasps) * p.retry_press_step_m, 0.0])
             if not self.workspace.contains(contact):
                 contact = target.contact_world_m
             step("approach", self.move, contact, p.approach_speed_m_s, "approach the face")

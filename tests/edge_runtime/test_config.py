@@ -25,8 +25,8 @@ def test_embedded_defaults_are_the_documented_demo():
 
 
 def test_a_file_overrides_single_keys_and_keeps_the_rest(tmp_path):
-    config = load_config(write(tmp_path, '[planner]\nattempts = 3\n[source]\nurl = "zed:/dev/video0"\n'))
-    assert config.planner.attempts == 3
+    config = load_config(write(tmp_path, '[planner]\nattempts = 4\n[source]\nurl = "zed:/dev/video0"\n'))
+    assert config.planner.attempts == 4
     assert config.source.url == "zed:/dev/video0"
     assert config.planner.standoff_m == load_config().planner.standoff_m
     assert config.sources[-1].endswith("coldpick.toml")
@@ -90,7 +90,7 @@ def test_missing_file_is_a_config_error(tmp_path):
 
 def test_replace_is_checked_like_a_file():
     config = load_config()
-    assert config.replace("planner", attempts=4).planner.attempts == 4
+    assert config.replace("planner", attempts=5).planner.attempts == 5
     with pytest.raises(ConfigError, match=r"\[planner\] attempts"):
         config.replace("planner", attempts=99)
 

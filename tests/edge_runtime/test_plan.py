@@ -149,9 +149,9 @@ def test_no_seal_is_retried_then_given_up(emu_link):
     assert not grips and not picker.holding
     suction = [e.values["on"] for e in link.emulator.log_entries("exec") if e.name == "SUCTION"]
     assert suction == [1, 0] * PLANNER.attempts  # vented after each failed grasp
-    depths = [m[1] for m in moves_sent(link) if m[1] > FACE[1]]  # the approaches, pressed into the face
+    depths = [m[1] for m in moves_sent(link) if m[1] > FACE[1] - 0.05]  # the approaches (standoffs are 0.15 out)
     np.testing.assert_allclose(depths, [FACE[1] + PLANNER.press_m + k * PLANNER.retry_press_step_m
-                                        for k in range(PLANNER.attempts)], atol=1e-6)
+                                        for k in (0, 1, -1)[:PLANNER.attempts]], atol=1e-6)
     assert not link.get_status().suction_on
 
 
