@@ -121,4 +121,5 @@ def test_run_closes_the_loop_without_torch(tmp_path):
     proc = _coldpick("run", "--model", str(model), "--frames", "3", "--json")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert summary, proc.stdout
+    assert summary["frames"] == 3 and summary["stage_ms"]["infer"]["n"] == 3, proc.stdout
+    assert "torch" not in proc.stderr
