@@ -27,6 +27,17 @@ from sim.errors import SimError
 
 log = logging.getLogger("coldpick.sim")
 
+RENDER_DOC = """Render one scene as the rig sees it and write everything known about it into a folder:
+  left.png, right.png            the stereo pair (1280x720, rectified), cold-store conditions applied
+  depth_left_m.npy, ..._right    z per pixel in that eye's camera frame, metres (inf where nothing is)
+  truth.json                     the rig's true calibration, the conditions, and per carton: its box and
+                                 ignore flag in each eye, the grasp point in camera and world frames, the normal
+
+examples:
+  coldpick sim render --seed 7 --out /tmp/scene7                        # conditions sampled from the seed
+  coldpick sim render --seed 7 --out /tmp/scene7-clean --conditions ideal   # no effects: the clean render
+"""
+
 BENCH_DOC = """Time the renderer on one core (OpenCV pinned to one thread), in CPU seconds, so the figure holds on a
 shared machine; wall time is printed beside it.
 
@@ -57,14 +68,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.set_defaults(_run=_dataset)
 
     p = sub.add_parser("preview", help="write a contact sheet of rendered scenes with their truth drawn",
-                       description=_doc("sim.preview"), formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=_doc("sim.preview"), formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="examples:\n  coldpick sim preview --out docs/sim_preview.png\n"
+                              "  coldpick sim preview --out /tmp/sheet.png --seed 100 --tiles 6   # other scenes")
     p.add_argument("--out", required=True, type=Path, help="PNG to write, e.g. docs/sim_preview.png")
     p.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
     p.add_argument("--tiles", type=int, default=9, help="annotated frames below the stereo row (default 9)")
     p.set_defaults(_run=_preview)
 
     p = sub.add_parser("render", help="render one scene: left/right PNG, depth (.npy, metres) and truth JSON",
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=RENDER_DOC, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, type=Path, help="folder to write into")
     p.add_argument("--seed", type=int, default=0, help="scene seed")
     p.add_argument("--conditions", default="random",
@@ -116,12 +129,31 @@ def _preview(args) -> int:
 
     if args.tiles < 1:
         raise SimError(f"--tiles must be at least 1, got {args.tiles}")
+    if args.out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise SimError(f"--out must name a .png (or .jpg) file, got {args.out}")
+    _make_folder(args.out.parent)
     sheet = contact_sheet(StereoRig.zed2i(), seed=args.seed, tiles=args.tiles)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(args.out), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9]):
-        raise SimError(f"could not write {args.out}")
+    _write_png(args.out, sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]})")
     return 0
+
+
+def _make_folder(path: Path) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SimError(f"cannot create the folder {path}: {exc.strerror}") from None
+
+
+def _write_png(path: Path, image: np.ndarray, params=()) -> None:
+    import cv2
+
+    try:
+        ok = cv2.imwrite(str(path), image, list(params))
+    except cv2.error:
+        ok = False
+    if not ok:
+        raise SimError(f"could not write {path} (is the folder writable, and does the name end in .png?)")
 
 
 def _conditions(name: str):
@@ -131,16 +163,15 @@ def _conditions(name: str):
 
 
 def _render(args) -> int:
-    import cv2
-
     from sim.rig import StereoRig
     from sim.stereo import synthesize
 
+    conditions = _conditions(args.conditions)
+    _make_folder(args.out)
     rig = StereoRig.zed2i()
-    sample = synthesize(rig, args.seed, conditions=_conditions(args.conditions))
-    args.out.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(args.out / "left.png"), sample.left)
-    cv2.imwrite(str(args.out / "right.png"), sample.right)
+    sample = synthesize(rig, args.seed, conditions=conditions)
+    _write_png(args.out / "left.png", sample.left)
+    _write_png(args.out / "right.png", sample.right)
     np.save(args.out / "depth_left_m.npy", sample.render.left.depth_m)
     np.save(args.out / "depth_right_m.npy", sample.render.right.depth_m)
     from dataclasses import asdict

@@ -131,7 +131,10 @@ def write_dataset(spec: DatasetSpec, workers: int = 1, progress: bool = True) ->
     for kind in ("images", "labels", "truth"):
         for split in SPLITS:
             folder = out / kind / split
-            folder.mkdir(parents=True, exist_ok=True)
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise SimError(f"dataset --out {out}: cannot create {folder}: {exc.strerror}") from None
             for stale in folder.iterdir():
                 stale.unlink()
     jobs = [(out, split, i, spec.seed, spec.width, spec.image_format, spec.config)

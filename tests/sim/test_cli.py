@@ -90,6 +90,8 @@ def test_bench_reports_per_core_figures(tmp_path, capsys):
     (["sim", "dataset", "--out", "X", "--train", "1", "--val", "1", "--workers", "0"], "--workers must be at least 1"),
     (["sim", "render", "--out", "X", "--conditions", "foggy"], "unknown conditions preset 'foggy'"),
     (["sim", "preview", "--out", "X.png", "--tiles", "0"], "--tiles must be at least 1"),
+    (["sim", "preview", "--out", "X"], "--out must name a .png"),
+    (["sim", "render", "--out", "/proc/coldpick-nope", "--conditions", "ideal"], "/proc/coldpick-nope"),
     (["sim", "bench", "--frames", "0"], "--frames and --scenes must be at least 1"),
 ])
 def test_user_errors_are_one_clear_line(tmp_path, args, message):
