@@ -283,6 +283,12 @@ def report(blocks: list[Block], timings: dict[str, list[dict[str, Any]]], config
             for b in blocks[r:r + len(ARMS)] if b.arm == arm
             for o in blocks[r:r + len(ARMS)] if o.arm == "off"
         ]
+        # The console's own CPU in the edge process per frame, against the off p50: what it would add to
+        # the latency if every bit of it landed on the loop's path; steadier than e2e on a loaded machine.
+        a["console_cpu_ms_per_frame"] = round(a["cpu_process_ms_per_frame"] - arms["off"]["cpu_process_ms_per_frame"], 2)
+        a["console_cpu_pct_of_p50"] = round(100.0 * a["console_cpu_ms_per_frame"] / base, 2)
+    off_p50s = [v for v in arms["off"]["block_e2e_ms_p50"] if v is not None]
+    noise_pct = round(100.0 * (max(off_p50s) - min(off_p50s)) / base, 2) if off_p50s else None
     browser_blocks = [b for b in blocks if b.arm == "browser"]
     server_ages = [v for b in browser_blocks for v in b.video.get("server_ages_ms", [])]
     arms["browser"]["video_capture_to_sent_ms_p50"] = percentile(server_ages, 50)
@@ -309,6 +315,7 @@ def report(blocks: list[Block], timings: dict[str, list[dict[str, Any]]], config
         "loadavg_1m": round(os.getloadavg()[0], 2),
         "arms": arms,
         "budget_pct": BUDGET_PCT,
+        "off_block_spread_pct": noise_pct,  # how far the off blocks' own p50s lie apart: the resolution here
         "overhead_pct_p50": remote,
         "within_budget": remote <= BUDGET_PCT,
         "commands": commands,
@@ -325,14 +332,16 @@ def format_report(r: dict[str, Any]) -> str:
         line = (f"  {arm:7s} e2e p50 {x['e2e_ms_p50']} ms p95 {x['e2e_ms_p95']} ms, infer p50 {x['infer_ms_p50']} ms, "
                 f"{x['fps']} fps, CPU/frame: edge process {x['cpu_process_ms_per_frame']} ms")
         if arm != "off":
-            line += (f", watcher {x['cpu_watcher_ms_per_frame']} ms; publish on the loop thread p50 "
+            line += (f" (console {x['console_cpu_ms_per_frame']:+.1f} ms = {x['console_cpu_pct_of_p50']:+.1f} % of "
+                     f"the off p50), watcher {x['cpu_watcher_ms_per_frame']} ms; publish on the loop thread p50 "
                      f"{x['loop_thread_publish_ms_p50']} ms\n          overhead {x['overhead_pct_p50']:+.1f} % of p50 "
                      f"(per round {x['overhead_pct_per_round']}); video capture -> "
                      f"{'drawn' if arm == 'browser' else 'received'} p50 {x['video_delay_ms_p50']} ms "
                      f"p95 {x['video_delay_ms_p95']} ms, {x['video_fps']} fps")
         lines.append(line)
     lines.append(f"  console cost with a remote viewer: {r['overhead_pct_p50']:+.1f} % of p50, budget "
-                 f"{r['budget_pct']:.0f} %: {'met' if r['within_budget'] else 'NOT met'}")
+                 f"{r['budget_pct']:.0f} %: {'met' if r['within_budget'] else 'NOT met'} (the off blocks' p50s "
+                 f"alone spread {r['off_block_spread_pct']} %)")
     for action, c in r["commands"].items():
         lines.append(f"  command {action}: click -> verdict in the browser p50 {c['p50_ms']} ms, p95 {c['p95_ms']} ms "
                      f"({c['ok']}/{c['n']} ok)")

@@ -52,6 +52,7 @@ def test_report_gives_each_arm_its_overhead_against_off():
     assert r["within_budget"] is True and r["overhead_pct_p50"] == r["arms"]["remote"]["overhead_pct_p50"]
     assert r["arms"]["browser"]["video_fps"] == 5.0 and r["arms"]["browser"]["video_delay_ms_p50"] == 150.0
     assert r["arms"]["off"]["fps"] == pytest.approx(10.0)
+    assert r["arms"]["remote"]["console_cpu_ms_per_frame"] == 0.0 and r["off_block_spread_pct"] == 0.0
     assert r["commands"]["stop (urgent)"]["ok"] == 2 and r["commands"]["stop (urgent)"]["p50_ms"] == 6.0
 
 
