@@ -25,6 +25,7 @@ RATE_SLACK = 0.9  # a loop running at exactly the cap must not lose every other 
 COLOUR_OK = (80, 220, 80)
 COLOUR_NO_XYZ = (0, 160, 255)
 COLOUR_TARGET = (255, 220, 0)
+FONT, FONT_SCALE = cv2.FONT_HERSHEY_SIMPLEX, 0.42
 
 
 @dataclass(frozen=True)
@@ -58,11 +59,15 @@ def annotate(snapshot: Snapshot, width_px: int) -> np.ndarray:
         located = xyz is not None and i < len(xyz) and bool(np.isfinite(xyz[i]).all())
         colour = COLOUR_TARGET if i == target_det else (COLOUR_OK if located else COLOUR_NO_XYZ)
         cv2.rectangle(img, p1, p2, colour, 3 if i == target_det else 2, cv2.LINE_AA)
-        label = f"#{i} {conf:.2f}" + (f" y{xyz[i][1]:.2f}m" if located else " no xyz")
-        (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)
-        ty = max(p1[1], th + 4)
-        cv2.rectangle(img, (p1[0], ty - th - 4), (p1[0] + tw + 4, ty), colour, -1)
-        cv2.putText(img, label, (p1[0] + 2, ty - 3), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        # Two short lines inside the box's top-left corner: in a stacked wall a label above the box would
+        # cover the carton above it. The table beside the video has the full XYZ.
+        lines = (f"#{i} {conf:.2f}", f"{xyz[i][1]:.2f} m" if located else "no xyz")
+        ty = p1[1] + 2
+        for line in lines:
+            (tw, th), _ = cv2.getTextSize(line, FONT, FONT_SCALE, 1)
+            cv2.rectangle(img, (p1[0] + 2, ty), (p1[0] + tw + 6, ty + th + 5), colour, -1)
+            cv2.putText(img, line, (p1[0] + 4, ty + th + 2), FONT, FONT_SCALE, (0, 0, 0), 1, cv2.LINE_AA)
+            ty += th + 5
     return img
 
 
