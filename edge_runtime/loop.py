@@ -31,7 +31,7 @@ from edge_runtime.capture import Capture, FrameTimeout, SourceEnded, StereoFrame
 from edge_runtime.config import Config
 from edge_runtime.errors import ColdpickError
 from edge_runtime.plan import (
-    Choice, EnvelopeError, McuNotReady, PickOutcome, Picker, StopRequested, Target, choose_target,
+    Choice, EnvelopeError, McuNotReady, PickOutcome, Picker, StopRequested, Target, choose_target, covered_by_better,
 )
 from firmware_protocol.errors import CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed
 
@@ -119,6 +119,7 @@ class Counters:
     nms_truncated_frames: int = 0
     failed_locates: int = 0
     low_confidence: int = 0
+    covered_dets: int = 0  # located boxes lying mostly inside more confident ones (straddling two cartons)
     outside_envelope: int = 0
     empty_frames: int = 0
     picks_ok: int = 0
@@ -302,7 +303,9 @@ class EdgeLoop:
         if tool is None:  # the MCU did not answer: no pick from this frame
             choice = Choice(target=None, candidates=len(seen.dets))
         else:
-            choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok, tool, self.config.planner,
+            own = covered_by_better(seen.dets) <= self.config.planner.max_covered_frac  # not a box on a seam
+            c.covered_dets += int((seen.ok & ~own).sum())
+            choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok & own, tool, self.config.planner,
                                    self.config.workspace, self.skipped_world_m)
         if not auto:
             choice.target = None

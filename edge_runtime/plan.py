@@ -1,6 +1,7 @@
 """Choosing the next carton, and the grasp sequence that picks it over the link.
 
-Choice (a pure function of the located cartons): cartons whose stereo match is less confident than
+Choice (a pure function of the located cartons): boxes that lie mostly inside more confident ones
+(`covered_by_better`: one straddling two cartons) are left out by the loop; cartons whose stereo match is less confident than
 `planner.min_confidence` are never picked; of the rest, the top row goes first (face centres within
 `row_tolerance_m` of the highest), and within it the carton nearest the tool. A carton whose standoff or
 face point lies outside the workspace envelope, or that was skipped earlier, is passed over.
@@ -73,6 +74,22 @@ class Choice:
     low_confidence: int = 0
     outside_envelope: int = 0
     skipped_before: int = 0
+
+
+def covered_by_better(dets: np.ndarray) -> np.ndarray:
+    """(M,) fraction of each box's area inside more confident boxes; dets (M, >=5) xyxy_px, conf.
+
+    A box that straddles two neighbouring cartons overlaps each too little for NMS to drop it, yet lies
+    almost wholly inside the two better boxes: its centre is on the seam between them, not on a carton.
+    """
+    dets = np.asarray(dets, dtype=np.float64).reshape(-1, max(5, np.shape(dets)[-1] if np.ndim(dets) == 2 else 6))
+    x1, y1, x2, y2, conf = dets[:, 0], dets[:, 1], dets[:, 2], dets[:, 3], dets[:, 4]
+    area = np.maximum(x2 - x1, 0) * np.maximum(y2 - y1, 0)
+    iw = np.clip(np.minimum(x2[:, None], x2[None]) - np.maximum(x1[:, None], x1[None]), 0, None)
+    ih = np.clip(np.minimum(y2[:, None], y2[None]) - np.maximum(y1[:, None], y1[None]), 0, None)
+    better = conf[None, :] > conf[:, None]  # [i, j]: box j is more confident than box i
+    inside = (iw * ih * better).sum(axis=1)
+    return np.minimum(inside / np.maximum(area, 1e-9), 1.0)
 
 
 def choose_target(

@@ -231,6 +231,7 @@ def print_summary(s: dict[str, Any]) -> None:
         f"{c['frame_timeouts']}); source read failures {cap.get('read_failures', 0)}, reopens "
         f"{cap.get('reopens', 0)}, slow on-demand reads {cap.get('slow_reads', 0)}",
         f"  detections {c['detections']}, failed locates {c['failed_locates']}, low confidence {c['low_confidence']}, "
+        f"straddling boxes {c['covered_dets']}, "
         f"outside the envelope {c['outside_envelope']}, grasp retries {c['grasp_retries']}, "
         f"skipped cartons {c['skipped_cartons']}, gripped another carton than aimed at {c['wrong_carton']}",
         f"  link: {link.get('commands', 0)} commands, retransmits {link.get('retransmits', 0)}, timeouts "

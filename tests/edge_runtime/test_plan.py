@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from edge_runtime.config import load_config
-from edge_runtime.plan import EnvelopeError, McuNotReady, Picker, StopRequested, choose_target
+from edge_runtime.plan import EnvelopeError, McuNotReady, Picker, StopRequested, choose_target, covered_by_better
 from firmware_protocol.emulator import EmulatorOptions
 from firmware_protocol.link import open_link
 
@@ -215,3 +215,14 @@ def test_put_down_carries_a_held_carton_to_the_place_position_and_releases_it(em
     picker.put_down()
     assert not picker.holding and [c for c, _ in releases] == ["carton-1"]
     np.testing.assert_allclose(releases[0][1], PLANNER.place_world_m, atol=2e-3)
+
+
+def test_a_box_straddling_two_better_boxes_is_covered_and_a_lone_box_is_not():
+    dets = np.array([[416, 132, 520, 327, 0.87, 0],    # carton A
+                     [519, 132, 608, 327, 0.86, 0],    # carton B, its neighbour
+                     [454, 130, 564, 324, 0.50, 0],    # a weaker box on the seam between them
+                     [900, 100, 1000, 300, 0.40, 0]])  # a weak box on its own
+    covered = covered_by_better(dets)
+    assert covered[2] > 0.9 and covered[3] == 0.0
+    assert covered[0] == 0.0 and covered[1] < 0.02  # A and B barely touch, and only the better one counts
+    assert covered_by_better(np.zeros((0, 6))).shape == (0,)
