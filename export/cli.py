@@ -13,7 +13,8 @@ examples:
   coldpick export --weights runs/best.pt --out model.onnx                     input size from the checkpoint
   coldpick export --weights best.pt --out m640x384.onnx --imgsz 384 640        rectangular: H W
   coldpick export --weights best.pt --out dyn.onnx --dynamic                  any input size at run time
-  coldpick export --weights best.pt --out m8.onnx --imgsz 416 --int8 --calib synthetic:32
+  coldpick export --weights best.pt --out m8.onnx --imgsz 416 --int8 --calib frames/   INT8, calibrated on
+                                                            32 of your frames (synthetic:32 draws carton walls)
   coldpick export --weights yolov5s.pt --out y.onnx --bare                    yolov5's layout: stride + names only
 """
 
