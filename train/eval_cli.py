@@ -7,10 +7,19 @@ precision, recall and the paper's FN and FP rates (both per ground-truth instanc
 taken at the operating threshold --conf. Latency is per image, letterbox + inference + NMS, after warm-up.
 DATA is a YOLO data.yaml (its val split) or `sim` (the held-out synthetic validation set).
 
+Ignore regions: a coldpick sim dataset keeps truth/<split>/<stem>.json beside images/, with the cartons it
+left out of labels/ because they are mostly hidden, mostly out of frame or tiny. When that folder is there,
+those cartons are scored as COCO crowd regions (pycocotools iscrowd=1): a detection on one is neither a true
+nor a false positive, and one is never a miss. A dataset without truth/ (any YOLO dataset you bring) is
+scored as before; --no-ignore scores a sim dataset that way too. The JSON says which: `ignore_regions`,
+`ignored_boxes` (regions in the truth) and `ignored_detections` (detections at --conf that fell on one).
+
 examples:
   coldpick eval --model models/weights/coldpick-all-n-416.onnx --data sim --sim-val 300
   coldpick eval --model runs/sim-all-n/weights/best.pt --data scd/data.yaml --json
   coldpick eval --model x.onnx --data sim --threads 2 --out runs/eval     also writes runs/eval/pr_curve_x.png
+  coldpick eval --model x.onnx --data cache/sim/val-s1000-n300/data.yaml --no-ignore --json
+                                               the plain protocol: a detection on an unlabelled carton is an FP
 """
 
 from __future__ import annotations
@@ -31,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="for .pt models: cpu, auto, cuda (default cpu)")
     parser.add_argument("--max-images", type=int, metavar="N", help="only the first N images")
     parser.add_argument("--out", default="runs/eval", help="folder for the PR-curve PNG (default runs/eval)")
+    parser.add_argument("--no-ignore", action="store_true",
+                        help="score ignore-flagged sim cartons (truth/) as plain background, as a dataset without "
+                             "truth/ is")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object on the last line")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_sim_arguments(parser)
@@ -57,10 +69,16 @@ def main(args: argparse.Namespace) -> int:
         spec = load_data_yaml(args.data)
     report = evaluate_model(args.model, spec, split=args.split, conf_thres=args.conf, threads=args.threads,
                             device=args.device, out_dir=args.out, max_images=args.max_images,
-                            show_progress=not args.no_progress)
+                            show_progress=not args.no_progress, ignore=not args.no_ignore)
     m, lat = report.metrics, report.latency_ms
     print(f"{report.model} ({report.kind} {report.precision_kind}) on {report.data} {report.split}: "
           f"{m.images} images, {m.instances} instances")
+    if report.ignore_regions:
+        print(f"  ignore regions: {m.ignored_boxes} ignore-flagged cartons from truth/ (COCO crowd); "
+              f"{m.ignored_detections} detections at conf {m.conf_thres} fell on them (neither TP nor FP)")
+    else:
+        print("  ignore regions: none (" + ("--no-ignore" if args.no_ignore else "the dataset has no truth/")
+              + "): a detection that matches no label is a false positive")
     print(f"  mAP50 {m.map50:.4f}   mAP50-95 {m.map50_95:.4f}")
     print(f"  at conf {m.conf_thres}: precision {m.precision:.4f}  recall {m.recall:.4f}  "
           f"TP {m.tp}  FP {m.fp}  FN {m.fn}  FN rate {m.fn_rate:.2%}  FP rate {m.fp_rate:.2%}")
