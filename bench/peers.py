@@ -51,10 +51,19 @@ class BareOrt:
         self.blobs = [to_blob(letterbox(img, meta.imgsz_hw, color=meta.letterbox_color)[0]) for img in images]
         self.warmup = warmup
         self.ms: list[float] = []
+        self.cpu_ms: list[float] = []  # process CPU time per inference (all of ORT's threads)
 
     def run(self, n: int) -> list[float]:
         """Time n more inferences (the first call warms up first)."""
-        self.ms += _timed(self.detector.infer, self.blobs, n, self.warmup if not self.ms else 0)
+        def infer(blob: np.ndarray) -> None:
+            c0 = time.process_time()
+            self.detector.infer(blob)
+            self.cpu_ms.append((time.process_time() - c0) * 1e3)
+
+        first = not self.ms
+        self.ms += _timed(infer, self.blobs, n, self.warmup if first else 0)
+        if first:
+            del self.cpu_ms[:self.warmup]
         return self.ms
 
 

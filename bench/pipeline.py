@@ -35,6 +35,9 @@ from edge_runtime.plan import Picker, choose_target, to_um
 from firmware_protocol.errors import CommandFailed
 
 STAGES = ("capture", "rectify", "letterbox", "infer", "nms", "locate", "plan", "link")
+# CPU time of the whole process (every thread) per span: robust to other processes loading the machine.
+# The Detector times letterbox, infer and nms itself, so on CPU they are one span, "detect".
+CPU_SPANS = ("capture", "rectify", "detect", "locate", "plan", "link", "e2e")
 EMULATOR_TIME_SCALE = 1000.0
 MOTION_WAIT_S = 5.0
 
@@ -87,6 +90,7 @@ class Run:
 
     stage_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
     e2e_ms: list[float] = field(default_factory=list)
+    cpu_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in CPU_SPANS})
     wall_s: float = 0.0  # timed wall time (motion waits excluded)
     detections: int = 0
     located: int = 0
@@ -102,6 +106,8 @@ class Run:
         """Add another run's frames to this one (runs in rounds, interleaved with other measurements)."""
         for name in STAGES:
             self.stage_ms[name] += other.stage_ms[name]
+        for name in CPU_SPANS:
+            self.cpu_ms[name] += other.cpu_ms[name]
         self.e2e_ms += other.e2e_ms
         self.wall_s += other.wall_s
         self.detections += other.detections
@@ -115,27 +121,31 @@ class Run:
 
 
 def _capture(capture: Capture, stages: Stages) -> tuple[StereoFrame, np.ndarray, np.ndarray, float, dict]:
-    t0 = time.monotonic()
+    c0, t0 = time.process_time(), time.monotonic()
     frame = capture.next_frame(timeout_s=stages.config.source.read_timeout_s)
-    t1 = time.monotonic()
+    c1, t1 = time.process_time(), time.monotonic()
     left_rect, right_rect = stages.perception.rectifier.rectify(frame.left, frame.right)
-    t2 = time.monotonic()
-    return frame, left_rect, right_rect, t0, {"capture": (t1 - t0) * 1e3, "rectify": (t2 - t1) * 1e3}
+    c2, t2 = time.process_time(), time.monotonic()
+    return frame, left_rect, right_rect, t0, {"capture": (t1 - t0) * 1e3, "rectify": (t2 - t1) * 1e3,
+                                              "cpu": {"t0": c0, "capture": (c1 - c0) * 1e3,
+                                                      "rectify": (c2 - c1) * 1e3}}
 
 
 def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dict, run: Run) -> float | None:
     """detect -> locate -> plan -> link for one rectified pair; returns the motion seq to wait for."""
     p, m = stages.perception, stages.config.model
+    cpu = ms["cpu"]
+    c_detect = time.process_time()
     dets, timing = p.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
                                      max_det=m.max_det)
     ms.update(letterbox=timing.letterbox_ms, infer=timing.infer_ms, nms=timing.nms_ms)
-    t0 = time.monotonic()
+    c0, t0 = time.process_time(), time.monotonic()
     located = p.locator.locate(left_rect, right_rect, dets)
-    t1 = time.monotonic()
+    c1, t1 = time.process_time(), time.monotonic()
     tool = stages.picker.tool_world_m()
     choice = choose_target(located.xyz_world_m, located.confidence, located.ok, tool, stages.config.planner,
                            stages.config.workspace)
-    t2 = time.monotonic()
+    c2, t2 = time.process_time(), time.monotonic()
     seq = None
     try:
         if choice.target is not None:
@@ -147,8 +157,10 @@ def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dic
             stages.link.get_status()
     except CommandFailed:
         run.refused += 1
-    t3 = time.monotonic()
+    c3, t3 = time.process_time(), time.monotonic()
     ms.update(locate=(t1 - t0) * 1e3, plan=(t2 - t1) * 1e3, link=(t3 - t2) * 1e3)
+    cpu.update(detect=(c0 - c_detect) * 1e3, locate=(c1 - c0) * 1e3, plan=(c2 - c1) * 1e3, link=(c3 - c2) * 1e3,
+               e2e=(c3 - cpu["t0"]) * 1e3)
     run.detections += len(dets)
     run.located += int(np.asarray(located.ok).sum())
     return seq
@@ -158,6 +170,9 @@ def _record(run: Run, ms: dict, t_start: float) -> None:
     run.e2e_ms.append((time.monotonic() - t_start) * 1e3)
     for name in STAGES:
         run.stage_ms[name].append(ms[name])
+    if not run.overlap:  # with a second thread, process CPU time mixes two frames
+        for name in CPU_SPANS:
+            run.cpu_ms[name].append(ms["cpu"][name])
 
 
 def _wait_motion(stages: Stages, seq: int | None) -> float:

@@ -156,6 +156,8 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
         f"| bare ONNX Runtime inference p50 / p99 | {_f(h['bare_infer_ms']['p50'])} / "
         f"{_f(h['bare_infer_ms']['p99'])} ms |",
         f"| overhead ratio (end-to-end p50 / bare p50) | {_f(h['overhead_ratio'], 3)} |",
+        f"| the same in CPU time (process CPU per frame / per bare inference, p50) | "
+        f"{_f(h.get('cpu_overhead_ratio'), 3)} |",
         f"| sustained FPS (one frame at a time) | {_f(h['fps'])} |",
         f"| peak RSS of the loop process | {_f(h['rss_mb'], 0, ' MB')} |",
         f"| process start to first command | {_f(h['first_command_s'], 2, ' s')} |",
@@ -191,6 +193,15 @@ def _stage_section(r: dict[str, Any], rel: Path, figures: list[Path]) -> str:
                    f"{s['p50'] / e2e * 100:.1f}% |")
     s = loop["e2e_ms"]
     out.append(f"| **end-to-end** | **{_f(s['p50'], 2)}** | {_f(s['p95'], 2)} | {_f(s['p99'], 2)} | |")
+    cpu = loop.get("cpu_ms") or {}
+    if cpu:
+        bare = r["peers"]["bare_ort"].get("cpu_ms", {})
+        out += ["", "CPU time of the process (all its threads) per frame: what each span costs in work, whatever "
+                "else runs on the machine. detect = letterbox + infer + nms.", "",
+                "| span | CPU ms p50 | p95 |", "|---|---|---|"]
+        out += [f"| {k} | {_f(v.get('p50'), 2)} | {_f(v.get('p95'), 2)} |" for k, v in cpu.items()]
+        if bare:
+            out.append(f"| bare inference (peer) | {_f(bare.get('p50'), 2)} | {_f(bare.get('p95'), 2)} |")
     if any(p.name == "stages.png" for p in figures):
         out += ["", f"![latency histogram per stage]({rel}/stages.png)"]
     return "\n".join(out) + "\n"

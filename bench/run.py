@@ -140,6 +140,7 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
     return {
         "model": model.name, "overlap": overlap, "frames": run.frames, "fps": round(run.fps, 2),
         "e2e_ms": stats(run.e2e_ms), "stage_ms": {s: stats(run.stage_ms[s]) for s in STAGES},
+        "cpu_ms": {s: stats(v) for s, v in run.cpu_ms.items()} if not overlap else {},
         "samples_ms": {"e2e": [round(v, 3) for v in run.e2e_ms],
                        **{s: [round(v, 3) for v in run.stage_ms[s]] for s in STAGES}},
         "detections_per_frame": round(run.detections / max(1, run.frames), 2),
@@ -217,12 +218,13 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
     ours = peers.detections_per_image(
         lambda img: bare.detector.detect(img, conf_thres=0.25, iou_thres=0.45)[0], lefts)
     peer_ms = {
-        "bare_ort": (bare.ms, ours),
+        "bare_ort": (bare.ms, ours),  # bare.cpu_ms: its CPU time, for the load-robust ratio below
         "opencv_dnn": _or_error(lambda: peers.opencv_dnn(opts.model, lefts, opts.peer_frames, opts.warmup,
                                                          opts.threads)),
         "naive": peers.naive(opts.model, lefts, opts.peer_frames, opts.warmup),
     }
     result["peers"] = _peer_table(peer_ms, loop)
+    result["peers"]["bare_ort"]["cpu_ms"] = stats(bare.cpu_ms)
     result["shipped"] = _model_row(opts.model, opts.threads, lefts, opts.variant_frames, opts.warmup, sgemm)
 
     models = cache_models(opts)
@@ -305,6 +307,7 @@ def headline(r: dict[str, Any]) -> dict[str, Any]:
         "e2e_ms": {k: loop["e2e_ms"][k] for k in ("p50", "p95", "p99")},
         "bare_infer_ms": {"p50": bare, "p99": r["peers"]["bare_ort"]["p99"]},
         "overhead_ratio": round(loop["e2e_ms"]["p50"] / bare, 3),
+        "cpu_overhead_ratio": _cpu_ratio(r),
         "fps": loop["fps"],
         "rss_mb": r.get("first_command", {}).get("rss_mb"),
         "first_command_s": r.get("first_command", {}).get("first_command_s"),
@@ -319,6 +322,13 @@ def headline(r: dict[str, Any]) -> dict[str, Any]:
         h["s_all_int8_640"] = {"model": hl["model"], "e2e_p50": hl["e2e_ms"]["p50"], "e2e_p99": hl["e2e_ms"]["p99"],
                                "paper_rtx3060_ms": 31.6}
     return h
+
+
+def _cpu_ratio(r: dict[str, Any]) -> float | None:
+    """Process CPU per frame of the loop over that of one bare inference (p50s): the overhead in work done."""
+    loop_cpu = r["loop"].get("cpu_ms", {}).get("e2e", {}).get("p50")
+    bare_cpu = r["peers"]["bare_ort"].get("cpu_ms", {}).get("p50")
+    return round(loop_cpu / bare_cpu, 3) if loop_cpu and bare_cpu else None
 
 
 def int8_vs_fp32(shapes: list[dict]) -> dict[str, Any]:
