@@ -12,7 +12,8 @@ left out of labels/ because they are mostly hidden, mostly out of frame or tiny.
 those cartons are scored as COCO crowd regions (pycocotools iscrowd=1): a detection on one is neither a true
 nor a false positive, and one is never a miss. A dataset without truth/ (any YOLO dataset you bring) is
 scored as before; --no-ignore scores a sim dataset that way too. The JSON says which: `ignore_regions`,
-`ignored_boxes` (regions in the truth) and `ignored_detections` (detections at --conf that fell on one).
+`ignored_boxes` (regions in the truth) and `ignored_detections` (detections at --conf that fell on one);
+with ignore regions, `plain` holds the same predictions scored without them, as --no-ignore would.
 
 examples:
   coldpick eval --model models/weights/coldpick-all-n-416.onnx --data sim --sim-val 300
@@ -76,6 +77,9 @@ def main(args: argparse.Namespace) -> int:
     if report.ignore_regions:
         print(f"  ignore regions: {m.ignored_boxes} ignore-flagged cartons from truth/ (COCO crowd); "
               f"{m.ignored_detections} detections at conf {m.conf_thres} fell on them (neither TP nor FP)")
+        p = report.plain
+        print(f"  without them (--no-ignore): mAP50 {p.map50:.4f}   mAP50-95 {p.map50_95:.4f}   precision "
+              f"{p.precision:.4f}  recall {p.recall:.4f}  FP {p.fp}")
     else:
         print("  ignore regions: none (" + ("--no-ignore" if args.no_ignore else "the dataset has no truth/")
               + "): a detection that matches no label is a false positive")

@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,7 @@ MAP_CONF = 0.001  # keep low-confidence detections: mAP integrates over every th
 MAP_IOU = 0.6  # NMS IoU for evaluation, as yolov5's val.py
 MAX_DET = 300
 WARMUP_RUNS = 3
+PLAIN_KEYS = ("map50", "map50_95", "precision", "recall", "tp", "fp", "fn", "fn_rate", "fp_rate")
 
 
 @dataclass
@@ -49,12 +50,16 @@ class EvalReport:
     latency_ms: dict  # stage -> {"mean", "p50", "p95"}
     pr_png: Path | None
     ignore_regions: bool = False  # True when ignore-flagged truth boxes were scored as crowd regions
+    plain: Metrics | None = None  # with ignore regions: the same predictions scored without them (--no-ignore)
+    results: list[ImageResult] = field(default_factory=list, repr=False)  # per-image dets, labels and regions
 
     def summary(self) -> dict:
         """The JSON object `coldpick eval --json` prints."""
         out = {"model": self.model, "kind": self.kind, "model_precision": self.precision_kind, "data": self.data,
                "split": self.split, "threads": self.threads, "ignore_regions": self.ignore_regions}
         out.update(self.metrics.summary())
+        if self.plain is not None:
+            out["plain"] = {k: v for k, v in self.plain.summary().items() if k in PLAIN_KEYS}
         out["latency_ms"] = self.latency_ms
         out["pr_curve_png"] = str(self.pr_png) if self.pr_png else None
         return out
@@ -212,7 +217,10 @@ def evaluate_model(model_path: str | Path, spec: DataSpec, split: str = "val", c
         log.warning("%d of %d truth files label a different number of cartons than their label files: the truth "
                     "may be from another render", stale, len(images))
     metrics = evaluate(results, spec.nc, conf_thres=conf_thres, max_det=MAX_DET)
+    plain = None
     if truths is not None:
+        plain = evaluate([ImageResult(r.dets, r.gts) for r in results], spec.nc, conf_thres=conf_thres,
+                         max_det=MAX_DET)
         log.info("ignore regions: %d ignore-flagged cartons from truth/ scored as COCO crowd regions (%d detections "
                  "at conf %.2f fell on them); --no-ignore for the plain protocol", metrics.ignored_boxes,
                  metrics.ignored_detections, conf_thres)
@@ -230,4 +238,5 @@ def evaluate_model(model_path: str | Path, spec: DataSpec, split: str = "val", c
                                f"{path.name} on {spec.tag} {split} ({metrics.images} images"
                                f"{', ignore regions' if truths is not None else ''})")
     return EvalReport(str(path), info["kind"], info["precision"], spec.tag, split, threads, metrics,
-                      {k: _stats(v) for k, v in timings.items()}, pr_png, ignore_regions=truths is not None)
+                      {k: _stats(v) for k, v in timings.items()}, pr_png, ignore_regions=truths is not None,
+                      plain=plain, results=results)

@@ -189,6 +189,8 @@ def test_eval_scores_ignore_regions_from_truth_and_no_ignore_gives_the_plain_pro
     assert (plain["tp"], plain["fp"], plain["fn"]) == (2, 1, 0)
     assert plain["precision"] == pytest.approx(2 / 3) and plain["map50"] < 0.8
     assert "--no-ignore" in text
+    assert "plain" not in plain
+    assert ign["plain"] == {k: plain[k] for k in ign["plain"]}  # one run also reports what --no-ignore would
 
     # A YOLO dataset without truth/ is scored exactly as --no-ignore scores a sim one.
     bare = _eval_cli(model, _hand_dataset(tmp_path / "bare", with_truth=False), tmp_path / "bare-out")
