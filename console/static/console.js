@@ -246,6 +246,9 @@ function render(s) {
   badge("badge-mode", s.mode === "manual" ? "MANUAL" : "AUTO", s.mode === "manual" ? "warn" : "ok");
   const estop = estopOf(s.mcu);
   badge("badge-estop", estop ? "E-STOP LATCHED" : (estop === null ? "E-STOP ?" : "E-STOP CLEAR"), estop ? "bad" : "ok");
+  const faults = s.mcu && Array.isArray(s.mcu.faults) ? s.mcu.faults.filter((f) => f !== "ESTOP") : null;
+  badge("badge-fault", faults === null ? "FAULTS ?" : (faults.length ? `FAULT ${faults.join(" ")}` : "NO FAULT"),
+    faults && !faults.length ? "ok" : "bad");
   const linkUp = s.link && (s.link.connected ?? true);
   badge("badge-link", s.link ? (linkUp ? "LINK UP" : "LINK DOWN") : "NO LINK", s.link && linkUp ? "ok" : "bad");
   $("btn-auto").classList.toggle("active", s.mode === "auto");

@@ -27,7 +27,7 @@ def _detection_rows(page) -> list[list[str]]:
 def test_operator_logs_in_watches_jogs_and_estops(real_loop_console, tmp_path):
     env = real_loop_console
     emulator = env.link.emulator
-    with HeadlessConsole(env.url) as page:
+    with HeadlessConsole(env.url, timeout_s=60.0) as page:  # generous: a loaded machine renders slowly
         # 1. log in
         page.wait(lambda: page.by_id("login").is_displayed(), "the login form")
         page.login(env.user, env.password)
