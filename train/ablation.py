@@ -81,13 +81,36 @@ def _onnx_latency(paths: dict[str, Path], imgsz: int, threads: int, rounds: int)
     return {name: np.asarray(t) for name, t in times.items()}
 
 
-def measure(runs: Path, spec, threads: int, rounds: int, work: Path) -> list[Row]:
-    """One Row per variant found under runs/ (best.pt), measured on spec's val split."""
+def _accuracy(best: Path, sha256: str, onnx_path: Path, spec, threads: int) -> dict:
+    """The held-out figures of best.pt's FP32 ONNX; kept beside best.pt (eval.json) for the same weights and data."""
+    from export.onnx_export import export_onnx
+    from train.evaluate import evaluate_model
+
+    cache = best.parent.parent / "eval.json"
+    key = {"weights_sha256": sha256, "data": spec.tag, "images": len(spec.val)}
+    if cache.is_file():
+        saved = json.loads(cache.read_text())
+        if saved.get("key") == key:
+            log.info("ablation: reusing %s", cache)
+            return saved["metrics"]
+    export_onnx(best, onnx_path)
+    m = evaluate_model(onnx_path, spec, threads=threads, show_progress=False).metrics
+    metrics = {"map50": m.map50, "map50_95": m.map50_95, "precision": m.precision, "recall": m.recall,
+               "fn_rate": m.fn_rate, "fp_rate": m.fp_rate, "images": m.images, "instances": m.instances}
+    cache.write_text(json.dumps({"key": key, "metrics": metrics}, indent=2) + "\n")
+    return metrics
+
+
+def measure(runs: Path, spec, threads: int, rounds: int, work: Path, speed_imgsz: int | None = None) -> list[Row]:
+    """One Row per variant found under runs/ (best.pt), measured on spec's val split.
+
+    Accuracy is measured at the size each model was trained at; GFLOPs and latency at speed_imgsz when given
+    (a fully convolutional model exports at any multiple of its stride), else at the trained size.
+    """
     from export.onnx_export import export_onnx
     from models.checkpoint import load_checkpoint
     from models.profile import conv_gflops, count_params
     from train.errors import TrainError
-    from train.evaluate import evaluate_model
 
     rows, onnx_paths = [], {}
     for variant in VARIANTS:
@@ -97,23 +120,25 @@ def measure(runs: Path, spec, threads: int, rounds: int, work: Path) -> list[Row
             continue
         ck = load_checkpoint(best)
         summary = json.loads((runs / variant / "summary.json").read_text())
-        imgsz = ck.config.imgsz
+        speed_hw = (speed_imgsz, speed_imgsz) if speed_imgsz else ck.config.imgsz
         onnx_path = work / f"{variant}.onnx"
-        export_onnx(best, onnx_path)
-        report = evaluate_model(onnx_path, spec, threads=threads, show_progress=False)
-        m = report.metrics
-        rows.append(Row(variant, ck.model.spec.box_loss, count_params(ck.model), conv_gflops(ck.model, imgsz),
+        m = _accuracy(best, ck.sha256, onnx_path, spec, threads)
+        if speed_hw != ck.config.imgsz:
+            onnx_path = work / f"{variant}-{speed_hw[0]}.onnx"
+            export_onnx(best, onnx_path, imgsz=speed_hw)
+        elif not onnx_path.is_file():  # the accuracy came from eval.json
+            export_onnx(best, onnx_path)
+        rows.append(Row(variant, ck.model.spec.box_loss, count_params(ck.model), conv_gflops(ck.model, speed_hw),
                         summary["epochs"], summary["train_images"], summary["wall_s"] / 60,
-                        {"map50": m.map50, "map50_95": m.map50_95, "precision": m.precision, "recall": m.recall,
-                         "fn_rate": m.fn_rate, "fp_rate": m.fp_rate, "images": m.images, "instances": m.instances}))
+                        m))
         onnx_paths[variant] = onnx_path
-        log.info("ablation: %s mAP50 %.4f mAP50-95 %.4f", variant, m.map50, m.map50_95)
+        log.info("ablation: %s mAP50 %.4f mAP50-95 %.4f", variant, m["map50"], m["map50_95"])
     if not rows:
         raise TrainError(f"--runs {runs}: no <variant>/weights/best.pt found (run `python -m train.ablation train`)")
     imgsz = {r.variant: load_checkpoint(runs / r.variant / "weights" / "best.pt").config.imgsz[0] for r in rows}
     if len(set(imgsz.values())) != 1:
         raise TrainError(f"--runs {runs}: the runs were trained at different sizes {imgsz}; not one ablation")
-    lat = _onnx_latency(onnx_paths, next(iter(imgsz.values())), threads, rounds)
+    lat = _onnx_latency(onnx_paths, speed_imgsz or next(iter(imgsz.values())), threads, rounds)
     for r in rows:
         t = lat[r.variant]
         r.latency_ms = float(np.median(t))
@@ -129,6 +154,7 @@ def render_markdown(rows: list[Row], command: str, context: dict) -> str:
     """docs/ablation.md: the table, what was trained and measured, and what the figures do and do not show."""
     by = {r.variant: r for r in rows}
     cfg = context["train_config"]
+    speed = context.get("speed_imgsz") or cfg["imgsz"]
     lines = [
         "# Ablation: the five variants of Table 2 at scale n",
         "",
@@ -143,10 +169,11 @@ def render_markdown(rows: list[Row], command: str, context: dict) -> str:
         "never seen in training). Each model is exported to FP32 ONNX and run through the edge runtime's own "
         "letterbox and NMS (`coldpick eval`). Precision, recall, FN and FP rates are at conf "
         f"{context['conf']}; the FN rate is missed cartons / all cartons and the FP rate false detections / all "
-        "cartons (the paper's Table 3). GFLOPs are 2 x conv MACs at the training input size "
-        f"{cfg['imgsz']} x {cfg['imgsz']} (yolov5's convention).",
+        "cartons (the paper's Table 3). Accuracy is at the training input size "
+        f"{cfg['imgsz']} x {cfg['imgsz']}; GFLOPs (2 x conv MACs, yolov5's convention) and latency at {speed} x {speed}"
+        + (", the shipped model's input size." if speed != cfg["imgsz"] else "."),
         "",
-        f"| variant | box loss | params | GFLOPs @{cfg['imgsz']} | mAP50 | mAP50-95 | precision | recall | FN rate "
+        f"| variant | box loss | params | GFLOPs @{speed} | mAP50 | mAP50-95 | precision | recall | FN rate "
         f"| FP rate | ORT latency ms (2 threads, median [IQR]) |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
@@ -173,7 +200,7 @@ def render_markdown(rows: list[Row], command: str, context: dict) -> str:
         "than that noise, so this ablation can neither confirm nor refute it.",
         "",
         "Latency is measured on this shared machine (other jobs were running), round-robin across the five "
-        f"models ({LATENCY_ROUNDS} rounds of one 1 x 3 x {cfg['imgsz']} x {cfg['imgsz']} inference each, after "
+        f"models ({context['rounds']} rounds of one 1 x 3 x {speed} x {speed} inference each, after "
         f"{LATENCY_WARMUP} warm-up rounds), so every model saw the same load; absolute values are higher than on "
         "an idle edge box, the ratios are what to read.",
     ]
@@ -213,7 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     p_report.add_argument("--sim-val-seed", type=int, default=1000)
     p_report.add_argument("--cache-dir", default="cache")
     p_report.add_argument("--threads", type=int, default=2)
-    p_report.add_argument("--rounds", type=int, default=LATENCY_ROUNDS)
+    p_report.add_argument("--rounds", type=int, default=LATENCY_ROUNDS, help="latency rounds per model")
+    p_report.add_argument("--speed-imgsz", type=int, metavar="N",
+                          help="GFLOPs and latency at N x N (default: the training size)")
     p_report.add_argument("--shipped", default="models/weights/MODEL_CARD.md",
                           help="where the shipped model's budget is described (named in the text)")
     p_report.add_argument("--md", default="docs/ablation.md")
@@ -240,10 +269,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         spec = load_data_yaml(args.data)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = measure(runs, spec, args.threads, args.rounds, Path(tmp))
+        rows = measure(runs, spec, args.threads, args.rounds, Path(tmp), args.speed_imgsz)
     command = "python -m train.ablation report " + " ".join(sys.argv[2:] if argv is None else argv[1:])
     context = {"train_config": {"sim_val_seed": args.sim_val_seed, **train_config}, "data": spec.tag,
-               "conf": 0.25, "shipped": args.shipped}
+               "conf": 0.25, "shipped": args.shipped, "speed_imgsz": args.speed_imgsz, "rounds": args.rounds}
     Path(args.md).write_text(render_markdown(rows, command, context))
     (runs / "ablation.json").write_text(json.dumps([r.__dict__ for r in rows], indent=2, default=float) + "\n")
     print(f"wrote {args.md} and {runs / 'ablation.json'}")

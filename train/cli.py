@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--optimizer", choices=("sgd", "adamw"), default="sgd")
     parser.add_argument("--lr0", type=float, help="initial learning rate (default 0.01 for sgd, 0.002 for adamw)")
     parser.add_argument("--warmup-epochs", type=float, default=3.0)
-    parser.add_argument("--ema-tau", type=float, default=2000.0, help="EMA warm-up in optimiser steps")
+    parser.add_argument("--ema-tau", type=float, default=2000.0, help="EMA warm-up in optimiser steps (default 2000; a small tau makes the EMA lag a short run)")
     parser.add_argument("--close-mosaic", type=int, default=0, metavar="N", help="no mosaic in the last N epochs")
     parser.add_argument("--mosaic", type=float, default=1.0, metavar="P", help="mosaic probability (default 1)")
     parser.add_argument("--val-every", type=int, default=1, metavar="N", help="validate every N epochs")

@@ -39,7 +39,10 @@ class TrainConfig:
     warmup_bias_lr: float = 0.1
     grad_clip: float = 10.0  # max gradient norm
     ema_decay: float = 0.9999
-    ema_tau: float = 2000.0  # EMA warm-up in optimiser steps; shorter runs want a shorter tau
+    # EMA decay ramps as ema_decay * (1 - exp(-updates / ema_tau)): a SMALL tau reaches 0.9999 at once and the
+    # EMA then averages over ~10k steps, far longer than a short CPU run (it lags the model); keep tau near
+    # the run's optimiser-step count or above.
+    ema_tau: float = 2000.0
     close_mosaic: int = 0  # turn mosaic off for the last N epochs, so the end matches letterboxed inputs
     val_every: int = 1
     conf_thres: float = 0.25  # operating point for precision/recall/FN/FP in the log

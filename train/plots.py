@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 
 
@@ -50,7 +51,8 @@ def plot_pr_curve(recall: list[float], precision: list[list[float]], names: list
     fig, ax = plt.subplots(figsize=(5.5, 5))
     for name, prec, ap in zip(names, precision, ap50):
         ax.plot(recall, prec, label=f"{name}  AP50 {ap:.3f}")
-    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=title)
+    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02))
+    ax.set_title("\n".join(textwrap.wrap(title, 48)), fontsize=10)  # model and dataset names run long
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left")
     fig.tight_layout()
