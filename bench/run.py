@@ -32,6 +32,7 @@ log = logging.getLogger("coldpick.bench")
 
 PERCENTILES = (50, 95, 99)
 ROUNDS = 4  # the loop runs in this many blocks, each followed by a block of bare inference
+VARIANT_WARMUP = 3  # inferences before timing one file of the variant table (ORT settles after one or two)
 
 
 @dataclass
@@ -231,7 +232,8 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
     result["variants"] = []
     for i, entry in enumerate(models):
         progress(f"variant {i + 1}/{len(models)}: {entry['name']}")
-        row = _model_row(opts.cache / entry["name"], opts.threads, lefts, opts.variant_frames, opts.warmup, sgemm)
+        row = _model_row(opts.cache / entry["name"], opts.threads, lefts, opts.variant_frames, VARIANT_WARMUP,
+                         sgemm)
         row["variant"] = entry["variant"]  # the metadata of a @dw3 probe names the variant it was built from
         result["variants"].append(row)
 
