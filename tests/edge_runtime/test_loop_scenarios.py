@@ -3,7 +3,8 @@
 Each scenario builds the loop exactly as `coldpick run` does (run_cli.build_loop), with the emulator's
 mechanics sped up so that a pick takes a fraction of a second, then injects one fault through the real
 part that would fail: the emulator's surface probe (a porous carton face), the sim camera's dropout
-URL option, the emulator's reset pin, a real SIGTERM to a real `coldpick run` process.
+URL option, the emulator's reset pin, a real SIGTERM to a real `coldpick run` process. The scenarios
+beyond issue 7's acceptance list (noisy line, watchdog, e-stop, SIGINT) are marked slow: `-m slow`.
 """
 
 import json
@@ -87,6 +88,7 @@ def test_full_pick_cycle_removes_the_picked_cartons_from_the_stack(make_loop):
     assert all(loop.config.workspace.contains(m) for m in moves)
 
 
+@pytest.mark.slow  # beyond issue 7's acceptance list; run with -m slow
 def test_a_noisy_line_retransmits_but_never_runs_a_command_twice(make_loop):
     # 0.5% of bytes dropped or flipped each way: frames are lost and retransmitted, picks still succeed.
     loop, _, emulator = make_loop(**{"link.url": "emu?noise=0.005&seed=5", "link.max_tries": 8})
@@ -157,6 +159,7 @@ def trip_watchdog(link) -> None:
     link.set_heartbeat(True)
 
 
+@pytest.mark.slow
 def test_a_watchdog_fault_is_cleared_and_the_gantry_rehomed_at_start_and_between_picks(make_loop):
     loop, _, emulator = make_loop()
     trip_watchdog(loop.link)  # left over from a host that went away: the service was restarted
@@ -175,6 +178,7 @@ def test_a_watchdog_fault_is_cleared_and_the_gantry_rehomed_at_start_and_between
     assert len(resets) == 2 and len(emulator.log_entries("grip")) == 3
 
 
+@pytest.mark.slow
 def test_a_latched_estop_is_never_cleared_by_the_loop(make_loop):
     loop, _, emulator = make_loop()
     records = []
@@ -234,9 +238,11 @@ def run_coldpick(tmp_path, args, wait_for: str, then_sleep_s: float, signum=sign
     return proc.returncode, out, "".join(seen) + err
 
 
-@pytest.mark.parametrize("moment, holding, signum", [("travel to the carton", False, signal.SIGTERM),
-                                                     ("carton held", True, signal.SIGTERM),
-                                                     ("carton held", True, signal.SIGINT)])
+@pytest.mark.parametrize("moment, holding, signum", [
+    ("travel to the carton", False, signal.SIGTERM),
+    ("carton held", True, signal.SIGTERM),
+    pytest.param("carton held", True, signal.SIGINT, marks=pytest.mark.slow),  # the same handler as SIGTERM
+])
 def test_a_signal_mid_move_stops_safely_and_exits_zero(tmp_path, moment, holding, signum):
     rc, out, err = run_coldpick(tmp_path, ["--picks", "5", "--json"], wait_for=moment, then_sleep_s=0.3,
                                 signum=signum)
