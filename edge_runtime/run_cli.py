@@ -12,6 +12,8 @@ examples:
   coldpick run --frames 50 --json                 50 frames; the last line is the summary as JSON
   coldpick run --print-config > coldpick.toml     the effective config, to edit and pass with --config
   coldpick run --model /tmp/early.onnx --picks 3  another ONNX detector (coldpick export makes one)
+  coldpick run --source 'sim?seed=2' --picks 3    another synthetic stack (a pick line shows each carton's error)
+  coldpick run --link 'emu?noise=0.005' --picks 3 a noisy serial line: retransmits counted, nothing run twice
   coldpick run --config /etc/coldpick/coldpick.toml --source zed:/dev/video0 \\
                --link 'serial:///dev/ttyACM0?baud=921600'     the real machine
 """
