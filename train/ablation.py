@@ -202,11 +202,12 @@ def render_markdown(rows: list[Row], command: str, context: dict) -> str:
         "Latency is measured on this shared machine (other jobs were running), round-robin across the five "
         f"models ({context['rounds']} rounds of one 1 x 3 x {speed} x {speed} inference each, after "
         f"{LATENCY_WARMUP} warm-up rounds), so every model saw the same load; absolute values are higher than on "
-        "an idle edge box, the ratios are what to read.",
+        "an idle edge box, and differences smaller than the interquartile ranges are noise.",
     ]
     if "ghost" in by and "base" in by:
         g, b = by["ghost"], by["base"]
         faster = g.latency_ms < 0.95 * b.latency_ms
+        overlap = g.latency_iqr_ms[0] <= b.latency_iqr_ms[1] and b.latency_iqr_ms[0] <= g.latency_iqr_ms[1]
         lines += [
             "",
             "## Ghost on a CPU",
@@ -214,10 +215,13 @@ def render_markdown(rows: list[Row], command: str, context: dict) -> str:
             f"Ghost has {_pct(g.params, b.params)} parameters and {_pct(g.gflops, b.gflops)} GFLOPs against base, "
             f"and its ONNX Runtime latency is {_pct(g.latency_ms, b.latency_ms)} "
             f"({g.latency_ms:.1f} ms against {b.latency_ms:.1f} ms). "
-            + ("It is faster here, though by less than the FLOP count suggests. " if faster else
-               "**It is not faster on this CPU.** ")
-            + "A GhostConv replaces one dense convolution by a half-width dense convolution plus a cheap 5 x 5 "
-            "depthwise convolution and a concatenation. The FLOPs halve, but the depthwise part does very little "
+            + (f"**No measurable speed-up on this CPU:** the difference lies inside both interquartile ranges, "
+               f"so it is within this shared machine's noise, while the GFLOPs fall by "
+               f"{(1 - g.gflops / b.gflops):.0%}. " if overlap else
+               "It is faster here. " if faster else "**It is not faster on this CPU.** ")
+            + "Why Ghost does not deliver on a CPU what its FLOPs promise: "
+            + "a GhostConv replaces one dense convolution by a half-width dense convolution plus a cheap 5 x 5 "
+            "depthwise convolution and a concatenation. Its FLOPs halve, but the depthwise part does very little "
             "arithmetic per byte it reads, so on a CPU it is bound by memory traffic, not by the multiply units "
             "that ONNX Runtime's dense (GEMM-based) convolution kernels keep busy; the extra nodes and the concat "
             "copy add fixed per-layer costs that matter at scale n, where every layer is small. GFLOPs are a "
