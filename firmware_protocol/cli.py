@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 
@@ -83,8 +84,16 @@ def build_options(args: argparse.Namespace) -> EmulatorOptions:
                            seed=args.seed)
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(args: argparse.Namespace) -> int:
-    """Serve the emulator until Ctrl-C."""
+    """Serve the emulator until Ctrl-C (SIGINT) or SIGTERM."""
+    # Install the handlers explicitly: a process started in the background by a non-interactive shell
+    # (CI, a test runner under nohup) inherits SIGINT ignored, and Python then never raises KeyboardInterrupt.
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     emulator = Emulator(build_options(args))
     if args.stall_axis:
         emulator.stall_axis(axis_index(args.stall_axis))
