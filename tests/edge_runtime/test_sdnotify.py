@@ -327,9 +327,6 @@ def test_the_edge_loop_pings_only_while_frames_flow_and_a_hung_stage_stops_it(re
     notifier.close()
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open bug, seen 2026-12-15 at 21:20 on main: during the injected 6 s sim dropout `coldpick run` (blank model) "
-    "kept pinging WATCHDOG=1 every 0.6 s, so no >= 5.5 s gap; it passed at e0f125d. Not yet bisected."))
 def test_coldpick_run_under_a_notify_socket(receiver, blank_model, tmp_path):
     """`coldpick run` as systemd starts it: READY, pings never faster than half WATCHDOG_USEC that stop
     while the camera is unplugged (frames stop flowing), STATUS with picks and FPS, STOPPING on SIGTERM, exit 0."""
@@ -338,7 +335,9 @@ def test_coldpick_run_under_a_notify_socket(receiver, blank_model, tmp_path):
     period_s, dropout_s = 1.2, 6.0  # no frame on this box takes 6 s, so a 6 s silence is the dropout
     config = load_config(overrides={
         "model.path": str(blank_model), "link.emulator_time_scale": 25.0, "service.status_interval_s": 0.5,
-        "source.url": f"sim?dropout_after=6&dropout_s={dropout_s}", "source.read_timeout_s": 0.3})
+        # 40 reads in: the grab thread reads ahead of the loop, so after 6 reads the camera went away right
+        # after READY, before the first WATCHDOG=1, and the silence fell outside the ping gaps measured below.
+        "source.url": f"sim?dropout_after=40&dropout_s={dropout_s}", "source.read_timeout_s": 0.3})
     path = tmp_path / "coldpick.toml"
     path.write_text(to_toml(config))
     env = dict(os.environ, NOTIFY_SOCKET=receiver.env_value, WATCHDOG_USEC=str(int(period_s * 1e6)))
