@@ -172,11 +172,13 @@ def test_stop_request_mid_move_stops_the_motors_and_keeps_a_held_carton(emu_link
     picker = Picker(link, PLANNER, WORKSPACE, stop=stop)
     picker.home()
     target = target_for(FACE, picker)
+    t_stop: list[float] = []
 
     def stop_when_carrying():
         deadline = time.monotonic() + 20
         while not (grips and picker.holding) and time.monotonic() < deadline:
             time.sleep(0.005)
+        t_stop.append(time.monotonic())
         stop.set()  # on the way back out with the carton
 
     threading.Thread(target=stop_when_carrying, daemon=True).start()
@@ -186,7 +188,11 @@ def test_stop_request_mid_move_stops_the_motors_and_keeps_a_held_carton(emu_link
     time.sleep(0.2)
     status = link.get_status()
     assert not status.moving and status.suction_on and status.vacuum_ok
-    assert any(e.name == "STOP" for e in link.emulator.log_entries("exec"))
+    executed = link.emulator.log_entries("exec")
+    # A stop that lands mid-move sends STOP; one that lands between two moves (on an idle box the retract can
+    # finish first) must simply start nothing new. Either way no motion command runs after the request.
+    assert any(e.name == "STOP" for e in executed) or \
+        not any(e.name in ("MOVE_TO", "HOME") and e.t_wall_s > t_stop[0] for e in executed)
 
 
 def test_a_faulted_or_unhomed_mcu_gets_no_pick_started(emu_link):
