@@ -349,7 +349,7 @@ def test_coldpick_run_under_a_notify_socket(receiver, blank_model, tmp_path):
         t_ready = receiver.wait_for("READY=1", timeout_s=120)
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:  # until the dropout is over and pings have come again
-            pings = receiver.times_of("WATCHDOG=1")
+            pings = receiver.times_of("READY=1")[:1] + receiver.times_of("WATCHDOG=1")  # armed at READY
             gaps = _gaps(pings)
             if gaps and max(gaps) >= dropout_s - 0.5 and len(pings) - 1 - gaps.index(max(gaps)) >= 2:
                 break
@@ -363,10 +363,12 @@ def test_coldpick_run_under_a_notify_socket(receiver, blank_model, tmp_path):
     assert proc.returncode == 0, err
     assert t_ready - t0 > 0.5 and "READY=1\nSTATUS=picking: model loaded, link up, first frame processed" in \
         [m for _, m in receiver.messages]
-    pings = receiver.times_of("WATCHDOG=1")
-    gaps = _gaps(pings)
-    assert max(gaps) >= dropout_s - 0.5, gaps  # the camera was silent: no pings (frame timeouts do not count)
+    # systemd arms the watchdog at READY, so the silence may start right after it (the grab thread reads ahead
+    # of the loop, and the camera can go away before the first WATCHDOG=1)
+    alive = receiver.times_of("READY=1")[:1] + receiver.times_of("WATCHDOG=1")
+    assert max(_gaps(alive)) >= dropout_s - 0.5, _gaps(alive)  # the camera was silent: no pings
     assert "virtual camera unplugged" in err or "no frame" in err
+    gaps = _gaps(receiver.times_of("WATCHDOG=1"))
     assert min(gaps) >= period_s / 2 - 0.03, gaps
     assert any(m.startswith("STATUS=picks 0 ok 0 failed, ") and " FPS" in m for _, m in receiver.messages)
     assert receiver.wait_for("STOPPING=1") >= t_term and "SIGTERM received" in err
