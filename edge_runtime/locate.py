@@ -4,12 +4,20 @@ Input: the rectified pair and the detections `dets (M, 6)` = xyxy_px (left recti
 Output `Located`, one row per detection: `xyz_cam_m (M, 3)` (left RAW camera frame, OpenCV axes, the frame
 T_world_cam is defined on), `xyz_world_m (M, 3)`, `confidence (M,)` in [0, 1], `ok (M,)`, and why not.
 
+Two depths of work per detection:
+  coarse   (`refine=False`) an NCC search of the box's inner part on a downscaled crop: the disparity to
+           about a pixel, the box centre as the face centre. Cheap (crops only, no whole-image work), and
+           enough for the planner's row and travel-plane logic.
+  refined  (`refine=True`, or `refine_one` for the one carton about to be picked) the full sub-pixel
+           plane fit, the front face narrowed inside the box (edge_runtime.face_extent), the plane fitted
+           again on the narrowed face, and the occlusion test. The pick uses this.
+
 Per-box matching (method "box", the default). A carton's front face is a plane, so its disparity is one
 number plus a small tilt. For each box:
   1. Template: the face's inner part (inner_frac of the box, away from the gap behind its edges).
   2. Coarse search: normalized cross-correlation (cv2.matchTemplate) of the template along the same rows
-     of the right image, over the disparities the working depth range allows, on a pyramid level that
-     keeps the template near `coarse_area_px` pixels.
+     of the right image, over the disparities the working depth range allows, on a crop downscaled so the
+     template keeps about `coarse_area_px` pixels.
   3. Distinctiveness: the best peak against the best OTHER local peak. Rows of identical cartons repeat,
      and a repeat of equal score means we cannot tell which carton matched: that is rejected, not guessed.
   4. Sub-pixel: Gauss-Newton on a plane disparity d(x, y) = d0 + a*x + b*y at full resolution, with
@@ -21,11 +29,15 @@ to the whole box plus a margin, so the carton's own outline, tape and edges driv
 still weak, the detection is rejected with reason "low-texture".
 
 Dense disparity (method "sgbm") runs cv2.StereoSGBM on a downscaled pair and fits a plane to the valid
-disparities inside each box: kept for comparison, `coldpick calib locate-bench` measures both.
-A box that reaches the image border is rejected ("cut-off"): the face may go on outside the frame.
+disparities inside each box: kept for comparison, `coldpick calib locate-bench` measures both (the
+narrowing runs on its plane too).
+A box that reaches the image border is rejected ("cut-off"): the face may go on outside the frame. A face
+whose side is bounded by a nearer surface is rejected ("occluded"): its extent, so its centre, is unknown.
 
     locator = Locator(calibration)
     located = locator.locate(left_rect, right_rect, dets)     # located.xyz_world_m[located.ok]
+    cheap = locator.locate(left_rect, right_rect, dets, refine=False)
+    one = locator.refine_one(left_rect, right_rect, dets[i])  # a Located of one row
 """
 
 from __future__ import annotations
@@ -37,13 +49,15 @@ import cv2
 import numpy as np
 
 from calib.calibfile import Calibration
+from edge_runtime.face_extent import ExtentConfig, RectGeometry, face_extent, reach_rows
 
 METHODS = ("box", "sgbm")
 _NO_PLANE = (np.nan, np.nan, np.nan)
 # Reasons a detection has no location (ok False); "ok" otherwise.
 # "cut-off": the box reaches the image border, so the face may continue outside it and its centre is unknown.
+# "occluded": a nearer surface bounds the face on a side, so again its extent and centre are unknown.
 REASONS = ("ok", "low-texture", "ambiguous", "low-confidence", "out-of-range", "too-small", "outside-image",
-           "cut-off")
+           "cut-off", "occluded")
 
 
 @dataclass(frozen=True)
@@ -58,9 +72,23 @@ class Located:
     reason: tuple[str, ...]  # (M,) one of REASONS
     t_ms: float  # wall time of the whole call, milliseconds
     method: str
+    face_xyxy_px: np.ndarray | None = None  # (M, 4) the front face's box the centre comes from (narrowed)
+    refined: np.ndarray | None = None  # (M,) bool: sub-pixel fit and narrowing done (else coarse)
 
     def __len__(self) -> int:
         return len(self.ok)
+
+
+@dataclass(frozen=True)
+class _Match:
+    """One box's result before the confidence threshold: plane about the box centre, confidence, reason."""
+
+    plane: tuple[float, float, float]
+    confidence: float
+    reason: str
+    face: np.ndarray  # (4,) the box the face centre is computed from
+    refined: bool = False
+    distinct: float = 0.0  # the coarse search's distinctiveness, which the refined confidence keeps
 
 
 class Locator:
@@ -68,7 +96,8 @@ class Locator:
 
     def __init__(self, calibration: Calibration, method: str = "box", *, z_range_m: tuple[float, float] = (0.5, 4.0),
                  inner_frac: float = 0.7, outline_frac: float = 0.08, min_confidence: float = 0.5,
-                 coarse_area_px: int = 3000, sgbm_scale: float = 0.5):
+                 coarse_area_px: int = 3000, sgbm_scale: float = 0.5, narrow: bool = True,
+                 extent: ExtentConfig = ExtentConfig()):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -80,10 +109,14 @@ class Locator:
         self.coarse_area_px = coarse_area_px
         self.outline_frac = outline_frac
         self.sgbm_scale = sgbm_scale
+        self.narrow = narrow
+        self.extent = extent
         Q = calibration.rect.Q
         self._Q = Q
         self._R_cam_rect = calibration.rect_to_cam
         self._T_world_cam = calibration.T_world_cam
+        up_rect = (self._T_world_cam[:3, :3] @ self._R_cam_rect).T @ np.array([0.0, 0.0, 1.0])  # world +Z
+        self._geometry = RectGeometry(Q, up_rect)
         # Q maps (u, v, d, 1) to homogeneous XYZW: Z = Q[2,3] / (Q[3,2] d + Q[3,3]); invert for the d range.
         self.d_min_px = max(1.0, self.disparity_at(z_range_m[1]))
         self.d_max_px = self.disparity_at(z_range_m[0])
@@ -96,34 +129,43 @@ class Locator:
 
     # --- the stage ---------------------------------------------------------------------------------
 
-    def locate(self, left_rect: np.ndarray, right_rect: np.ndarray, dets: np.ndarray) -> Located:
-        """Face centres for dets (M, >=4) xyxy_px in the left rectified image."""
+    def locate(self, left_rect: np.ndarray, right_rect: np.ndarray, dets: np.ndarray, refine: bool = True) -> Located:
+        """Face centres for dets (M, >=4) xyxy_px in the left rectified image; coarse only if not refine."""
         t0 = time.monotonic()
-        dets = np.asarray(dets, np.float64).reshape(-1, dets.shape[-1] if np.ndim(dets) == 2 else 6)
+        dets = np.asarray(dets, np.float64)
+        dets = dets.reshape(-1, dets.shape[-1] if dets.ndim == 2 else 6)
         m = len(dets)
-        plane = np.full((m, 3), np.nan)  # d(u, v) = d0 + gu (u - uc) + gv (v - vc) around the box centre
-        conf = np.zeros(m)
-        reasons = ["ok"] * m
-        if m:
-            gl = _gray(left_rect)
-            gr = _gray(right_rect)
-            if self.method == "box":
-                pyr_l, pyr_r = _pyramid(gl), _pyramid(gr)
-                for i in range(m):
-                    plane[i], conf[i], reasons[i] = self._match_box(pyr_l, pyr_r, dets[i, :4])
-            else:
-                dmap = self._dense(gl, gr)
-                for i in range(m):
-                    plane[i], conf[i], reasons[i] = self._box_from_dense(dmap, dets[i, :4])
+        pair = _Pair(left_rect, right_rect)
+        if self.method == "box":
+            matches = [self._coarse_box(pair, dets[i, :4]) for i in range(m)]
+            if refine:
+                matches = [self._refine_box(pair, dets[i, :4], matches[i]) for i in range(m)]
+        else:
+            dmap = self._dense(*pair.whole()) if m else None
+            matches = [self._sgbm_box(pair, dmap, dets[i, :4], refine) for i in range(m)]
+        return self._located(matches, t0)
+
+    def refine_one(self, left_rect: np.ndarray, right_rect: np.ndarray, det: np.ndarray) -> Located:
+        """The full (refined) result for one detection (>=4,) xyxy_px: a Located of one row."""
+        return self.locate(left_rect, right_rect, np.asarray(det, np.float64).reshape(1, -1), refine=True)
+
+    def _located(self, matches: list[_Match], t0: float) -> Located:
+        m = len(matches)
+        plane = np.array([mt.plane for mt in matches], np.float64).reshape(m, 3)
+        conf = np.array([mt.confidence for mt in matches], np.float64)
+        faces = np.array([mt.face for mt in matches], np.float64).reshape(m, 4)
+        reasons = [mt.reason for mt in matches]
         for i in range(m):
             if reasons[i] == "ok" and conf[i] < self.min_confidence:
                 reasons[i] = "low-confidence"
         ok = np.array([r == "ok" for r in reasons], dtype=bool)
         plane[~ok] = np.nan
-        xyz_cam = self.face_centre(dets[:, :4], plane) if m else np.zeros((0, 3))
+        faces[~ok] = np.nan
+        xyz_cam = self.face_centre(faces, plane) if m else np.zeros((0, 3))
         xyz_world = xyz_cam @ self._T_world_cam[:3, :3].T + self._T_world_cam[:3, 3]
         return Located(xyz_cam, xyz_world, conf, ok, plane[:, 0].copy(), tuple(reasons),
-                       (time.monotonic() - t0) * 1e3, self.method)
+                       (time.monotonic() - t0) * 1e3, self.method, faces,
+                       np.array([mt.refined for mt in matches], dtype=bool))
 
     def face_centre(self, xyxy_px: np.ndarray, plane: np.ndarray) -> np.ndarray:
         """3D face centres (M, 3) m (left raw camera frame) from boxes (M, 4) and disparity planes (M, 3).
@@ -133,6 +175,7 @@ class Locator:
         the face plane's points on the rays through the middles of those sides; the box's top and bottom
         on its NEAR side are face corners, so Y is the mean of those two. Exact for a face turned about the
         vertical axis (a carton yawed on the pallet); for a face square to the camera it is the box centre.
+        The plane is about the centre of the box given here.
         """
         x0, y0, x1, y1 = (xyxy_px[:, k] for k in range(4))
         uc, vc = (x0 + x1) / 2, (y0 + y1) / 2
@@ -154,62 +197,117 @@ class Locator:
     def to_rect(self, uv_rect_px: np.ndarray, disparity_px: np.ndarray) -> np.ndarray:
         """Rectified pixels (N, 2) and disparities (N,) -> left RECTIFIED frame points (N, 3) m, through Q."""
         uv = np.asarray(uv_rect_px, np.float64).reshape(-1, 2)
-        d = np.asarray(disparity_px, np.float64).reshape(-1)
-        hom = np.column_stack([uv, d, np.ones(len(d))]) @ self._Q.T  # (N, 4)
-        return hom[:, :3] / hom[:, 3:4]
+        return self._geometry.point(uv[:, 0], uv[:, 1], disparity_px)
 
     # --- per-box matching --------------------------------------------------------------------------
 
-    def _match_box(self, pyr_l, pyr_r, xyxy) -> tuple[tuple[float, float, float], float, str]:
-        """(plane, confidence, reason) for one box: the face's inner part first, then its outline."""
-        h, w = pyr_l[0].shape
+    def _check_box(self, xyxy, w: float, h: float) -> str:
+        """"ok", or why the box cannot be located at all."""
         x0, y0, x1, y1 = xyxy
         if not (np.all(np.isfinite(xyxy)) and x1 > x0 and y1 > y0):
-            return _NO_PLANE, 0.0, "too-small"
-        cx, cy, bw, bh = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
+            return "too-small"
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         if cx < 0 or cx >= w or cy < 0 or cy >= h:
-            return _NO_PLANE, 0.0, "outside-image"
+            return "outside-image"
         if _cut_off(xyxy, w, h):
-            return _NO_PLANE, 0.0, "cut-off"
-        inner = _clip_box((cx - self.inner_frac * bw / 2, cy - self.inner_frac * bh / 2,
-                           cx + self.inner_frac * bw / 2, cy + self.inner_frac * bh / 2), w, h)
-        if inner is None:
-            return _NO_PLANE, 0.0, "too-small"
-        best = self._match_region(pyr_l, pyr_r, inner, (cx, cy))
-        if best[1] < self.min_confidence:
+            return "cut-off"
+        return "ok"
+
+    def _inner(self, xyxy, frac: float, w: int, h: int):
+        x0, y0, x1, y1 = xyxy
+        cx, cy, bw, bh = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
+        return _clip_box((cx - frac * bw / 2, cy - frac * bh / 2, cx + frac * bw / 2, cy + frac * bh / 2), w, h)
+
+    def _coarse_box(self, pair: "_Pair", xyxy) -> _Match:
+        """The coarse match of one box's inner part: a plane (d, 0, 0), the coarse confidence, the reason."""
+        h, w = pair.shape
+        face = np.asarray(xyxy, np.float64)
+        why = self._check_box(xyxy, w, h)
+        inner = self._inner(xyxy, self.inner_frac, w, h) if why == "ok" else None
+        if why == "ok" and inner is None:
+            why = "too-small"
+        if why != "ok":
+            return _Match(_NO_PLANE, 0.0, why, face)
+        return self._coarse_match(pair, inner, face)
+
+    def _coarse_match(self, pair: "_Pair", region, face) -> _Match:
+        coarse = self._coarse(pair, region)
+        if coarse is None:
+            return _Match(_NO_PLANE, 0.0, "out-of-range", face)
+        d, ncc, distinct = coarse
+        if ncc < 0.3:
+            return _Match(_NO_PLANE, 0.0, "low-texture", face)
+        if distinct <= 0.0:
+            return _Match(_NO_PLANE, 0.0, "ambiguous", face)
+        reason = "ok" if distinct >= 0.5 else "ambiguous"
+        return _Match((d, 0.0, 0.0), float(np.clip(ncc, 0, 1) * distinct), reason, face, distinct=distinct)
+
+    def _refine_box(self, pair: "_Pair", xyxy, coarse: _Match) -> _Match:
+        """Sub-pixel plane, narrowing to the front face, the plane again on it, and the occlusion test."""
+        h, w = pair.shape
+        if coarse.reason in ("too-small", "outside-image", "cut-off"):
+            return coarse  # the box itself is unusable
+        x0, y0, x1, y1 = xyxy
+        bw, bh = x1 - x0, y1 - y0
+        reach = reach_rows(xyxy, self.extent)
+        gl, gr = pair.rows(min(reach[0], int(np.floor(y0 - self.outline_frac * bh)) - 2),
+                           max(reach[1], int(np.ceil(y1 + self.outline_frac * bh)) + 2))
+        inner = self._inner(xyxy, self.inner_frac, w, h)
+        best = self._fit(gl, gr, xyxy, inner, coarse) if not np.isnan(coarse.plane[0]) else coarse
+        if best.confidence < self.min_confidence:
             # A plain face has nothing to match inside: let the carton's outline, tape and edges carry it.
             grown = _clip_box((x0 - self.outline_frac * bw, y0 - self.outline_frac * bh,
                                x1 + self.outline_frac * bw, y1 + self.outline_frac * bh), w, h)
             if grown is not None:
-                outline = self._match_region(pyr_l, pyr_r, grown, (cx, cy))
-                if outline[1] > best[1]:
+                start = self._coarse_match(pair, grown, np.asarray(xyxy, np.float64))
+                outline = self._fit(gl, gr, xyxy, grown, start) if not np.isnan(start.plane[0]) else start
+                if outline.confidence > best.confidence:
                     best = outline
-        return best
+        if best.reason != "ok" or not self.narrow:
+            return _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct)
+        return self._narrowed(gl, gr, xyxy, best,
+                              lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start))
 
-    def _match_region(self, pyr_l, pyr_r, region, centre_px) -> tuple[tuple[float, float, float], float, str]:
-        """Coarse NCC search, full-resolution peak, then the plane fit, for one template region."""
-        coarse = self._coarse(pyr_l, pyr_r, region)
-        if coarse is None:
-            return _NO_PLANE, 0.0, "out-of-range"
-        d_coarse, ncc_coarse, distinct = coarse
-        if ncc_coarse < 0.3:
-            return _NO_PLANE, 0.0, "low-texture"
-        if distinct <= 0.0:
-            return _NO_PLANE, 0.0, "ambiguous"
-        d_int = _ncc_peak(pyr_l[0], pyr_r[0], region, d_coarse, self.coarse_radius(region))
+    def _narrowed(self, gl, gr, xyxy, fit: _Match, refit) -> _Match:
+        """Narrow the box to the front face under fit's plane, fit again there, and test for occluders."""
+        xyxy = np.asarray(xyxy, np.float64)
+        extent = face_extent(gl, gr, xyxy, fit.plane, self._geometry, self.extent)
+        if extent.occluded:
+            return _Match(_NO_PLANE, fit.confidence, "occluded", extent.xyxy_px, True, fit.distinct)
+        face = extent.xyxy_px
+        if not extent.narrowed:
+            return _Match(fit.plane, fit.confidence, fit.reason, face, True, fit.distinct)
+        # The plane about the narrowed face's centre: the first plane moved there is the starting point.
+        d0, gu, gv = fit.plane
+        du = (face[0] + face[2] - xyxy[0] - xyxy[2]) / 2
+        dv = (face[1] + face[3] - xyxy[1] - xyxy[3]) / 2
+        moved = _Match((d0 + gu * du + gv * dv, gu, gv), fit.confidence, "ok", face, True, fit.distinct)
+        again = refit(face, moved)
+        if again.reason != "ok" or abs(again.plane[0] - moved.plane[0]) > 1.0:
+            return moved  # too little of the face left to fit alone: the first plane stands
+        return _Match(again.plane, again.confidence, "ok", face, True, fit.distinct)
+
+    def _fit(self, gl, gr, xyxy, region, start: _Match) -> _Match:
+        """Full-resolution NCC peak and plane fit of one template region, from a coarse match `start`."""
+        face = np.asarray(xyxy, np.float64)
+        if region is None:
+            return _Match(_NO_PLANE, 0.0, "too-small", face)
+        d_int = _ncc_peak(gl, gr, region, start.plane[0], self.coarse_radius(region))
         if d_int is None:
-            return _NO_PLANE, 0.0, "out-of-range"
-        refined = _refine_plane(pyr_l[0], pyr_r[0], region, centre_px, d_int)
+            return _Match(_NO_PLANE, 0.0, "out-of-range", face)
+        centre = ((face[0] + face[2]) / 2, (face[1] + face[3]) / 2)
+        refined = _refine_plane(gl, gr, region, centre, d_int)
         if refined is None:
-            return _NO_PLANE, 0.0, "low-confidence"
+            return _Match(_NO_PLANE, 0.0, "low-confidence", face)
         d_centre, gu, gv, ncc = refined
         if not self.d_min_px - 1 <= d_centre <= self.d_max_px + 1:
-            return _NO_PLANE, 0.0, "out-of-range"
-        confidence = float(np.clip(ncc, 0, 1) * distinct)
-        return (d_centre, gu, gv), confidence, ("ok" if distinct >= 0.5 else "ambiguous")
+            return _Match(_NO_PLANE, 0.0, "out-of-range", face)
+        distinct = start.distinct
+        return _Match((d_centre, gu, gv), float(np.clip(ncc, 0, 1) * distinct),
+                      "ok" if distinct >= 0.5 else "ambiguous", face, True, distinct)
 
     def _level(self, box) -> int:
-        """Pyramid level at which the box's template has about coarse_area_px pixels."""
+        """Downscale level (factor 2**level) at which the box's template has about coarse_area_px pixels."""
         bx0, by0, bx1, by1 = box
         area = (bx1 - bx0) * (by1 - by0)
         return int(np.clip(np.floor(0.5 * np.log2(max(area / self.coarse_area_px, 1.0)) + 0.5), 0, 3))
@@ -218,22 +316,26 @@ class Locator:
         """Full-resolution search radius (px) around a coarse disparity found at the box's level."""
         return 2 ** self._level(box) + 1
 
-    def _coarse(self, pyr_l, pyr_r, box) -> tuple[float, float, float] | None:
-        """Disparity (full-res px, integer at its level) of the best NCC peak, its NCC, its distinctiveness."""
-        level = min(self._level(box), len(pyr_l) - 1)
+    def _coarse(self, pair: "_Pair", box) -> tuple[float, float, float] | None:
+        """Disparity (full-res px, sub-pixel at its level) of the best NCC peak, its NCC, its distinctiveness.
+
+        Works on the box's rows only: the template and the right-eye strip are cut out, made grey and
+        downscaled (INTER_AREA) by 2**level, so nothing is computed for the rest of the image.
+        """
+        h, w = pair.shape
+        level = self._level(box)
         s = 2 ** level
-        gl, gr = pyr_l[level], pyr_r[level]
         tx0, ty0, tx1, ty1 = (int(round(v / s)) for v in box)
+        tx1, ty1 = min(tx1, w // s), min(ty1, h // s)
         if tx1 - tx0 < 4 or ty1 - ty0 < 4:
-            level, s, gl, gr = 0, 1, pyr_l[0], pyr_r[0]
+            s = 1
             tx0, ty0, tx1, ty1 = box
         dmin = int(np.floor(self.d_min_px / s))
-        dmax = int(np.ceil(self.d_max_px / s))
-        dmax = min(dmax, tx0)  # the right image has no pixels further left
+        dmax = min(int(np.ceil(self.d_max_px / s)), tx0)  # the right image has no pixels further left
         if dmax - dmin < 2:
             return None
-        template = gl[ty0:ty1, tx0:tx1]
-        strip = gr[ty0:ty1, tx0 - dmax: tx1 - dmin]
+        template = pair.crop(0, ty0 * s, ty1 * s, tx0 * s, tx1 * s, s)
+        strip = pair.crop(1, ty0 * s, ty1 * s, (tx0 - dmax) * s, (tx1 - dmin) * s, s)
         scores = cv2.matchTemplate(strip, template, cv2.TM_CCOEFF_NORMED).ravel()  # index k -> d = dmax - k
         k = int(np.argmax(scores))
         c1 = float(scores[k])
@@ -242,7 +344,7 @@ class Locator:
         c2 = float(scores[others].max()) if len(others) else float(scores.min())
         # Distinct when the runner-up is clearly lower; a repeated carton scores (nearly) the same.
         distinct = float(np.clip((c1 - max(c2, 0.0)) / 0.15, 0.0, 1.0)) if c1 > 0 else 0.0
-        return float((dmax - k) * s), c1, distinct
+        return float((dmax - (k + _parabola(scores, k))) * s), c1, distinct
 
     # --- dense ----------------------------------------------------------------------------------
 
@@ -264,21 +366,33 @@ class Locator:
         raw[raw < self._sgbm.getMinDisparity()] = np.nan
         return raw / s
 
-    def _box_from_dense(self, dmap: np.ndarray, xyxy) -> tuple[float, float, str]:
+    def _sgbm_box(self, pair: "_Pair", dmap: np.ndarray, xyxy, refine: bool) -> _Match:
+        """The dense plane of one box; with refine, narrowed to the front face and fitted again there."""
+        h, w = pair.shape
+        face = np.asarray(xyxy, np.float64)
+        why = self._check_box(xyxy, w, h)
+        if why != "ok":
+            return _Match(_NO_PLANE, 0.0, why, face)
+        fit = self._box_from_dense(dmap, face)
+        if not refine or fit.reason != "ok" or not self.narrow:
+            return _Match(fit.plane, fit.confidence, fit.reason, face, refine, fit.distinct)
+        gl, gr = pair.whole()
+        return self._narrowed(gl, gr, face, fit, lambda box, start: self._box_from_dense(dmap, box))
+
+    def _box_from_dense(self, dmap: np.ndarray, xyxy) -> _Match:
         s = self.sgbm_scale
         h, w = dmap.shape
+        face = np.asarray(xyxy, np.float64)
         x0, y0, x1, y1 = xyxy
-        if _cut_off(xyxy, w / s, h / s):
-            return _NO_PLANE, 0.0, "cut-off"
         cx, cy, bw, bh = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0
         inner = _clip_box(tuple(v * s for v in (cx - self.inner_frac * bw / 2, cy - self.inner_frac * bh / 2,
                                                 cx + self.inner_frac * bw / 2, cy + self.inner_frac * bh / 2)), w, h)
         if inner is None:
-            return _NO_PLANE, 0.0, "too-small"
+            return _Match(_NO_PLANE, 0.0, "too-small", face)
         patch = dmap[inner[1]:inner[3], inner[0]:inner[2]]
         rows, cols = np.nonzero(np.isfinite(patch))
         if rows.size < 0.1 * patch.size or rows.size < 8:
-            return _NO_PLANE, float(rows.size / max(patch.size, 1)), "low-texture"
+            return _Match(_NO_PLANE, float(rows.size / max(patch.size, 1)), "low-texture", face)
         d = patch[rows, cols]
         med = float(np.median(d))
         inlier = np.abs(d - med) < 1.0 / s
@@ -288,7 +402,44 @@ class Locator:
         A = np.column_stack([np.ones(u.size), u, v])
         coef, *_ = np.linalg.lstsq(A, d[inlier], rcond=None)
         confidence = float(rows.size / patch.size) * float(inlier.mean())
-        return (float(coef[0]), float(coef[1]), float(coef[2])), confidence, "ok"
+        return _Match((float(coef[0]), float(coef[1]), float(coef[2])), confidence, "ok", face, False, 1.0)
+
+
+class _Pair:
+    """One rectified pair, made grey only where a box needs it: crops for the coarse search, rows for the fit."""
+
+    def __init__(self, left: np.ndarray, right: np.ndarray):
+        self.images = (left, right)
+        self.shape = left.shape[:2]
+        self._grey: list[np.ndarray | None] = [None, None]
+        self._done = np.zeros(self.shape[0], bool)
+
+    def crop(self, eye: int, r0: int, r1: int, c0: int, c1: int, s: int) -> np.ndarray:
+        """Grey crop [r0, r1) x [c0, c1) of one eye (0 left, 1 right), downscaled by s; inside the image."""
+        grey = _gray(self.images[eye][r0:r1, c0:c1])
+        if s == 1:
+            return grey
+        return cv2.resize(grey, ((c1 - c0) // s, (r1 - r0) // s), interpolation=cv2.INTER_AREA)
+
+    def rows(self, r0: int, r1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Full-size grey images (H, W) uint8 of both eyes, valid on rows [r0, r1) (clipped to the image)."""
+        h = self.shape[0]
+        r0, r1 = max(r0, 0), min(r1, h)
+        if self.images[0].ndim == 2:
+            return self.images[0], self.images[1]
+        if self._grey[0] is None:
+            self._grey = [np.zeros(self.shape, np.uint8), np.zeros(self.shape, np.uint8)]
+        todo = np.flatnonzero(~self._done[r0:r1])
+        if len(todo):
+            a, b = r0 + todo[0], r0 + todo[-1] + 1
+            for eye in (0, 1):
+                cv2.cvtColor(self.images[eye][a:b], cv2.COLOR_BGR2GRAY, dst=self._grey[eye][a:b])
+            self._done[a:b] = True
+        return self._grey[0], self._grey[1]
+
+    def whole(self) -> tuple[np.ndarray, np.ndarray]:
+        """Both eyes grey, every row."""
+        return self.rows(0, self.shape[0])
 
 
 # --- helpers (image-level) ------------------------------------------------------------------------
@@ -297,13 +448,6 @@ def _gray(image: np.ndarray) -> np.ndarray:
     """(H, W, 3) BGR or (H, W) -> (H, W) uint8 grey. The searches run on uint8 (cheaper); the sub-pixel fit
     converts only its own crops to float (cv2.remap of uint8 would round its output to whole grey levels)."""
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-
-
-def _pyramid(gray: np.ndarray, levels: int = 4) -> list[np.ndarray]:
-    out = [gray]
-    for _ in range(levels - 1):
-        out.append(cv2.pyrDown(out[-1]))
-    return out
 
 
 def _cut_off(xyxy, w: float, h: float, edge_px: float = 1.0) -> bool:
@@ -321,6 +465,16 @@ def _clip_box(box, w: int, h: int) -> tuple[int, int, int, int] | None:
     return x0, y0, x1, y1
 
 
+def _parabola(scores: np.ndarray, k: int) -> float:
+    """Sub-sample offset (-0.5..0.5) of a peak at index k from a parabola through it and its neighbours."""
+    if 0 < k < len(scores) - 1:
+        a, b, c = scores[k - 1], scores[k], scores[k + 1]
+        denom = a - 2 * b + c
+        if denom < 0:
+            return float(np.clip(0.5 * (a - c) / denom, -0.5, 0.5))
+    return 0.0
+
+
 def _ncc_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int,
               max_area_px: int = 12000) -> float | None:
     """Full-resolution NCC over d_guess +- radius, with a parabola through the peak (px), or None."""
@@ -336,13 +490,7 @@ def _ncc_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int,
         return None
     scores = cv2.matchTemplate(gr[y0:y1, x0 - d_hi: x1 - d_lo], gl[y0:y1, x0:x1], cv2.TM_CCOEFF_NORMED).ravel()
     k = int(np.argmax(scores))  # index k -> d = d_hi - k
-    offset = 0.0
-    if 0 < k < len(scores) - 1:
-        a, b, c = scores[k - 1], scores[k], scores[k + 1]
-        denom = a - 2 * b + c
-        if denom < 0:
-            offset = float(np.clip(0.5 * (a - c) / denom, -0.5, 0.5))
-    return float(d_hi - (k + offset))
+    return float(d_hi - (k + _parabola(scores, k)))
 
 
 def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float, iterations: int = 6,

@@ -50,22 +50,36 @@ class McuFaultPersists(ColdpickError):
 
 @dataclass
 class Seen:
-    """What one frame showed: detections (M, 6) in left-rectified px and their located faces."""
+    """What one frame showed: detections (M, 6) in left-rectified px and their located faces.
+
+    Faces are coarse unless `refined`; `refine(i)` refines detection i in place (and returns what
+    plan.choose_target's refine callback returns), so the planner refines only the carton it picks.
+    """
 
     dets: np.ndarray
     xyz_world_m: np.ndarray  # (M, 3)
-    confidence: np.ndarray  # (M,)
+    confidence: np.ndarray  # (M,) the refined match's; 1.0 on a coarse face (the planner refines it first)
     ok: np.ndarray  # (M,) bool
     stage_ms: dict[str, float]
     left_rect: np.ndarray | None = None  # (H, W, 3) the image the boxes are in, for the console
     truncated: bool = False  # NMS hit max_nms or max_det on this frame
+    refined: np.ndarray | None = None  # (M,) bool: the accurate (refined) face centre; None: all are
+    reason: tuple[str, ...] = ()  # (M,) edge_runtime.locate.REASONS
+    refine: Callable[[int], tuple[np.ndarray, float, bool]] | None = None
+    refine_ms: float = 0.0  # time spent in refine calls (inside the planner's choice), wall ms
 
 
 class Perception:
-    """rectify -> detect -> locate for one stereo frame, timing each stage."""
+    """rectify -> detect -> locate for one stereo frame, timing each stage.
 
-    def __init__(self, rectifier: Any, detector: Any, locator: Any, model_cfg: Any):
+    The locate stage is coarse for every detection (enough for the planner's rows and travel plane) and
+    refined only for the carton the planner is about to pick (Seen.refine, called from choose_target);
+    refine_all=True refines every detection up front instead (the console and tests that show them all).
+    """
+
+    def __init__(self, rectifier: Any, detector: Any, locator: Any, model_cfg: Any, refine_all: bool = False):
         self.rectifier, self.detector, self.locator, self.model_cfg = rectifier, detector, locator, model_cfg
+        self.refine_all = refine_all
 
     def __call__(self, frame: StereoFrame) -> Seen:
         """Run the stages on one frame."""
@@ -79,11 +93,31 @@ class Perception:
         for name in ("letterbox", "infer", "nms"):
             stage_ms[name] = float(_timing(timing, name))
         t = time.monotonic()
-        located = self.locator.locate(left_rect, right_rect, dets)
+        located = self.locator.locate(left_rect, right_rect, dets, refine=self.refine_all)
         stage_ms["locate"] = (time.monotonic() - t) * 1e3
-        return Seen(np.asarray(dets).reshape(-1, 6), np.asarray(located.xyz_world_m).reshape(-1, 3),
-                    np.asarray(located.confidence).reshape(-1), np.asarray(located.ok, dtype=bool).reshape(-1),
-                    stage_ms, left_rect, bool(getattr(timing, "truncated", False)))
+        dets = np.asarray(dets).reshape(-1, 6)
+        seen = Seen(dets, np.array(located.xyz_world_m, np.float64).reshape(-1, 3),
+                    np.array(located.confidence, np.float64).reshape(-1), np.array(located.ok, dtype=bool).reshape(-1),
+                    stage_ms, left_rect, bool(getattr(timing, "truncated", False)),
+                    np.array(located.refined, dtype=bool).reshape(-1), tuple(located.reason))
+        if not self.refine_all:
+            # A coarse match's confidence is not the one the threshold was set on: trust is decided after
+            # the refine, so every coarse face is a candidate.
+            seen.confidence[seen.ok] = 1.0
+            seen.refine = lambda i: self._refine(seen, left_rect, right_rect, i)
+        return seen
+
+    def _refine(self, seen: Seen, left_rect: np.ndarray, right_rect: np.ndarray, i: int):
+        """Refine detection i of this frame in place; (xyz_world_m (3,), confidence, ok) for the planner."""
+        t = time.monotonic()
+        one = self.locator.refine_one(left_rect, right_rect, seen.dets[i])
+        seen.xyz_world_m[i], seen.confidence[i], seen.ok[i] = one.xyz_world_m[0], one.confidence[0], one.ok[0]
+        seen.refined[i] = True
+        seen.reason = seen.reason[:i] + (one.reason[0],) + seen.reason[i + 1:]
+        ms = (time.monotonic() - t) * 1e3
+        seen.refine_ms += ms
+        seen.stage_ms["locate"] = seen.stage_ms.get("locate", 0.0) + ms
+        return seen.xyz_world_m[i].copy(), float(seen.confidence[i]), bool(seen.ok[i])
 
 
 def _timing(timing: Any, name: str) -> float:
@@ -306,11 +340,11 @@ class EdgeLoop:
             own = covered_by_better(seen.dets) <= self.config.planner.max_covered_frac  # not a box on a seam
             c.covered_dets += int((seen.ok & ~own).sum())
             choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok & own, tool, self.config.planner,
-                                   self.config.workspace, self.skipped_world_m)
+                                   self.config.workspace, self.skipped_world_m, refine=seen.refine)
         if not auto:
             choice.target = None
         now = time.monotonic()
-        seen.stage_ms["plan"] = (now - t_plan) * 1e3
+        seen.stage_ms["plan"] = (now - t_plan) * 1e3 - seen.refine_ms  # the target's refine is in "locate"
         seen.stage_ms["capture"] = capture_ms
         age_ms = (now - frame.t_capture) * 1e3
         c.frames += 1
@@ -326,7 +360,8 @@ class EdgeLoop:
         r.e2e_ms.append(age_ms)
         ids, faces = truth_faces(frame.truth)
         names, err_mm = match_truth(seen.xyz_world_m, ids, faces)
-        r.loc_error_mm.extend(float(e) for e, ok in zip(err_mm, seen.ok) if ok and np.isfinite(e))
+        accurate = seen.ok if seen.refined is None else seen.ok & seen.refined  # coarse faces are not scored
+        r.loc_error_mm.extend(float(e) for e, ok in zip(err_mm, accurate) if ok and np.isfinite(e))
         if self.config.logging.per_frame:
             log.info("frame %d: %d dets, age %.0f ms, %s", frame.seq, len(seen.dets), age_ms,
                      " ".join(f"{k} {v:.1f}" for k, v in seen.stage_ms.items()))

@@ -25,7 +25,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from edge_runtime.errors import ColdpickError
 from firmware_protocol.errors import LinkTimeout, MotionFailed
 
 log = logging.getLogger("coldpick.plan")
+
+# A detection index -> its refined face centre (3,) world m, confidence, ok (see choose_target).
+Refine = Callable[[int], tuple[np.ndarray, float, bool]]
 
 
 class EnvelopeError(ColdpickError):
@@ -74,6 +77,8 @@ class Choice:
     low_confidence: int = 0
     outside_envelope: int = 0
     skipped_before: int = 0
+    refined: int = 0  # cartons refined to choose this one (with a `refine` callback)
+    refine_rejected: int = 0  # of those, the ones the refine rejected (occluded, ambiguous, ...)
 
 
 def covered_by_better(dets: np.ndarray) -> np.ndarray:
@@ -100,8 +105,36 @@ def choose_target(
     planner: PlannerConfig,
     workspace: WorkspaceConfig,
     skipped_world_m: list[np.ndarray] = (),
+    refine: Refine | None = None,
 ) -> Choice:
-    """Top row first, then nearest the tool; xyz_world_m (M, 3) face centres, confidence (M,), ok (M,)."""
+    """Top row first, then nearest the tool; xyz_world_m (M, 3) face centres, confidence (M,), ok (M,).
+
+    With `refine`, the given positions are coarse (edge_runtime.locate, refine=False): the carton chosen
+    is refined (`refine(i)` -> its accurate face centre (3,) world m, confidence, ok) and the choice made
+    again with that, until the carton chosen is one already refined. A carton the refine rejects drops
+    out, so the next one is tried; at most every carton is refined once. The target is always refined.
+    """
+    if refine is None:
+        return _choose(xyz_world_m, confidence, ok, tool_world_m, planner, workspace, skipped_world_m)
+    xyz = np.array(xyz_world_m, dtype=np.float64).reshape(-1, 3)
+    conf = np.array(confidence, dtype=np.float64).reshape(-1)
+    good = np.array(ok, dtype=bool).reshape(-1)
+    done: list[int] = []
+    while True:
+        choice = _choose(xyz, conf, good, tool_world_m, planner, workspace, skipped_world_m)
+        if choice.target is None or choice.target.index in done:
+            break
+        i = choice.target.index
+        done.append(i)
+        xyz[i], conf[i], good[i] = refine(i)
+    choice.refined = len(done)
+    choice.refine_rejected = int((~good[done]).sum()) if done else 0
+    return choice
+
+
+def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, workspace: WorkspaceConfig,
+            skipped_world_m) -> Choice:
+    """choose_target on fixed positions."""
     xyz_world_m = np.asarray(xyz_world_m, dtype=np.float64).reshape(-1, 3)
     confidence = np.asarray(confidence, dtype=np.float64).reshape(-1)
     ok = np.asarray(ok, dtype=bool).reshape(-1)
