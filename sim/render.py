@@ -123,7 +123,8 @@ class _Raster:
         c = (n_eye[2] - n_eye[0] * cx / fx - n_eye[1] * cy / fy) / d
         inv_z = (np.float32(a) * us)[None, :] + (np.float32(b) * vs + np.float32(c))[:, None]
         depth = self.depth[y0 : y1 + 1, x0 : x1 + 1]
-        win = inside & (inv_z * depth > 1.0)
+        with np.errstate(invalid="ignore"):  # 0 * inf where the plane is edge-on: never drawn, as NaN > 1 is False
+            win = inside & (inv_z * depth > 1.0)
         if not win.any():
             return
         self.drawn += 1
