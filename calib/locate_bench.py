@@ -12,6 +12,13 @@ the locate stage come from one of three sources, in LEFT RECTIFIED pixels:
 The error of a located face is its world position minus the true front-face centre (sim truth), reported
 per world axis (X along the rail, Y toward the stack, Z up) and in 3D, per camera-distance band.
 
+Methods: "box" and "sgbm" are edge_runtime.locate's, refined (sub-pixel plane, narrowed to the front face,
+occlusion test); "box-wide" and "sgbm-wide" skip the narrowing (the box's own centre, as before it);
+"box-coarse" is the cheap location the loop computes for every detection (the planner refines only its
+target). Cost is timed per frame in wall ms and process CPU ms, and per detection in CPU ms; "loop" is
+what the edge loop spends: coarse for every detection plus one full refine (the first located one stands in
+for the planner's target).
+
     report = run_bench(BenchOptions(scenes=40, boxes=("truth", "face")))
     print("\\n".join(format_report(report)))
 """
@@ -27,6 +34,9 @@ from calib.calibfile import Calibration
 from calib.errors import CalibrationError
 
 BOX_SOURCES = ("truth", "face", "model")
+# Bench method name -> (edge_runtime.locate method, refine, narrow).
+VARIANTS = {"box": ("box", True, True), "sgbm": ("sgbm", True, True), "box-wide": ("box", True, False),
+            "sgbm-wide": ("sgbm", True, False), "box-coarse": ("box", False, True)}
 AXES = ("X", "Y", "Z")
 MATCH_IOU = 0.5
 FACE_VISIBLE = 0.9  # "face" boxes: only fronts at least this visible (the rest is hidden by something)
@@ -62,21 +72,22 @@ class Sample:
     reason: str
     confidence: float
     err_world_m: list[float] | None = None  # located minus true face centre, world m; None when not located
+    top_layer: bool = False  # the carton is in its stack's top layer (what the planner picks first)
 
 
 def run_bench(options: BenchOptions, progress=None) -> dict:
     """Run the benchmark; returns a JSON-ready report (options, per-sample rows, summaries, timings)."""
     from calib.calibfile import load
     from calib.sim_rig import sim_calibration, sim_rig
-    from edge_runtime.locate import METHODS, Locator
+    from edge_runtime.locate import Locator
     from edge_runtime.rectify import Rectifier
     from sim.effects import Conditions
     from sim.scene import SceneConfig
     from sim.stereo import synthesize
 
     for m in options.methods:
-        if m not in METHODS:
-            raise CalibrationError(f"unknown locate method {m!r}; expected one of {', '.join(METHODS)}")
+        if m not in VARIANTS:
+            raise CalibrationError(f"unknown locate method {m!r}; expected one of {', '.join(VARIANTS)}")
     for b in options.boxes:
         if b not in BOX_SOURCES:
             raise CalibrationError(f"unknown box source {b!r}; expected one of {', '.join(BOX_SOURCES)}")
@@ -85,8 +96,9 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
     rig = sim_rig(options.rig)
     cal = load(options.calibration, expect_image_size=rig.image_size) if options.calibration else sim_calibration(rig)
     rectifier = Rectifier(cal)
-    locators = {m: Locator(cal, m, z_range_m=(0.5, 4.0), min_confidence=options.min_confidence)
-                for m in options.methods}
+    locators = {m: Locator(cal, VARIANTS[m][0], z_range_m=(0.5, 4.0), min_confidence=options.min_confidence,
+                           narrow=VARIANTS[m][2]) for m in options.methods}
+    loop_locator = Locator(cal, z_range_m=(0.5, 4.0), min_confidence=0.0)  # as run_cli.build_perception
     detector = None
     if "model" in options.boxes:
         from edge_runtime.detector import Detector
@@ -99,6 +111,8 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
     conditions = Conditions.preset(options.conditions)
     samples: list[Sample] = []
     timings: dict[str, list[float]] = {"rectify": [], "detect": [], **{f"locate_{m}": [] for m in options.methods}}
+    cpu: dict[str, list[float]] = {f"locate_{m}": [] for m in [*options.methods, "loop"]}  # process CPU ms/frame
+    per_det: dict[str, list[float]] = {k: [] for k in cpu}  # and per detection
     counts = {"scenes": 0, "labelled": 0, "face_hidden": 0, "detections": 0, "unmatched_detections": 0}
     for i in range(options.scenes):
         seed = options.seed + i
@@ -107,6 +121,7 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
         left_rect, right_rect = rectifier.rectify(sample.left, sample.right)
         timings["rectify"].append((time.monotonic() - t0) * 1e3)
         labelled = [t for t in sample.truth if not t.left.ignore]
+        top_layer = max((t.layer for t in sample.truth), default=0)
         counts["scenes"] += 1
         counts["labelled"] += len(labelled)
         if not labelled:
@@ -134,14 +149,23 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
                 xyxy, which = dets[which >= 0, :4], which[which >= 0]
             dets6 = np.column_stack([xyxy, np.ones(len(xyxy)), np.zeros(len(xyxy))]) if len(xyxy) else np.zeros((0, 6))
             for method, locator in locators.items():
-                located = locator.locate(left_rect, right_rect, dets6)
-                if source == options.boxes[0]:
+                c0 = time.process_time()
+                located = locator.locate(left_rect, right_rect, dets6, refine=VARIANTS[method][1])
+                c1 = time.process_time()
+                if source == options.boxes[0] and len(dets6):
                     timings[f"locate_{method}"].append(located.t_ms)
+                    cpu[f"locate_{method}"].append((c1 - c0) * 1e3)
+                    per_det[f"locate_{method}"].append((c1 - c0) * 1e3 / len(dets6))
                 for k, j in enumerate(which):
                     err = located.xyz_world_m[k] - centre_world[j]
                     samples.append(Sample(method, source, seed, labelled[j].carton_id, float(z_true[j]),
                                           bool(located.ok[k]), located.reason[k], float(located.confidence[k]),
-                                          [float(v) for v in err] if located.ok[k] else None))
+                                          [float(v) for v in err] if located.ok[k] else None,
+                                          labelled[j].layer == top_layer))
+            if source == options.boxes[0] and len(dets6):
+                ms = _loop_cpu_ms(loop_locator, left_rect, right_rect, dets6)
+                cpu["locate_loop"].append(ms)
+                per_det["locate_loop"].append(ms / len(dets6))
         if progress:
             progress(i + 1, options.scenes)
     report = {
@@ -149,27 +173,40 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
         "calibration": cal.source,
         "counts": counts,
         "timings_ms": {k: _spread(v) for k, v in timings.items() if v},
+        "cpu_ms": {k: {**_spread(v), "per_detection": _spread(per_det[k])} for k, v in cpu.items() if v},
         "summary": summarize(samples, options),
         "samples": [asdict(s) for s in samples],
     }
     return report
 
 
+def _loop_cpu_ms(locator, left_rect, right_rect, dets6) -> float:
+    """CPU ms of the loop's locate work on one frame: coarse for every box, then one full refine."""
+    c0 = time.process_time()
+    coarse = locator.locate(left_rect, right_rect, dets6, refine=False)
+    first = np.flatnonzero(coarse.ok)
+    if len(first):
+        locator.refine_one(left_rect, right_rect, dets6[first[0]])
+    return (time.process_time() - c0) * 1e3
+
+
 def summarize(samples: list[Sample], options: BenchOptions) -> list[dict]:
     """Per (boxes, method) and per distance band: located share, reasons, error stats per axis and 3D (cm)."""
     out = []
     edges = list(options.bands_m)
-    # "all" is the banded range (the acceptance range); faces nearer or farther get their own rows.
+    # "all" is the banded range (the acceptance range); faces nearer or farther get their own rows, and
+    # "top" is the top layer's cartons within the banded range (the planner picks those first).
     bands = [(edges[0], edges[-1])] + list(zip(edges[:-1], edges[1:])) + [(0.0, edges[0]), (edges[-1], np.inf)]
     for source in options.boxes:
         for method in options.methods:
             rows = [s for s in samples if s.boxes == source and s.method == method]
-            for k, (lo, hi) in enumerate(bands):
-                part = [s for s in rows if lo <= s.z_true_m < hi]
+            for k, (lo, hi) in enumerate([*bands, (edges[0], edges[-1])]):
+                part = [s for s in rows if lo <= s.z_true_m < hi and (k < len(bands) or s.top_layer)]
                 if k >= len(edges) and not part:
                     continue
                 err = np.array([s.err_world_m for s in part if s.ok]).reshape(-1, 3) * 100.0  # cm
-                name = "all" if k == 0 else (f"<{lo:.1f}" if lo == 0 else f">{lo:.1f}" if hi == np.inf else f"{lo:.1f}-{hi:.1f}")
+                name = "all" if k == 0 else "top" if k == len(bands) else (
+                    f"<{lo:.1f}" if lo == 0 else f">{lo:.1f}" if hi == np.inf else f"{lo:.1f}-{hi:.1f}")
                 entry = {"boxes": source, "method": method, "band_m": name,
                          "n": len(part), "located": int(len(err)), "reasons": _reasons(part)}
                 if len(err):
@@ -192,7 +229,7 @@ def format_report(report: dict) -> list[str]:
         f"calibration: {report['calibration']}",
         "error = |located - true front-face centre| in world axes (X rail, Y depth, Z up), cm: mean / median / p95; "
         f"'all' = true face distance {o['bands_m'][0]}-{o['bands_m'][-1]} m",
-        f"{'boxes':<6} {'method':<5} {'band m':<8} {'located':>12}  {'3D':>17}  {'X':>17}  {'Y':>17}  {'Z':>17}",
+        f"{'boxes':<6} {'method':<10} {'band m':<8} {'located':>12}  {'3D':>17}  {'X':>17}  {'Y':>17}  {'Z':>17}",
     ]
     for e in report["summary"]:
         loc = f"{e['located']}/{e['n']}"
@@ -200,11 +237,11 @@ def format_report(report: dict) -> list[str]:
             cells = [_cell(e[k]) for k in ("err3d_cm", "errX_cm", "errY_cm", "errZ_cm")]
         else:
             cells = ["-"] * 4
-        lines.append(f"{e['boxes']:<6} {e['method']:<5} {e['band_m']:<8} {loc:>12}  " + "  ".join(f"{c:>17}" for c in cells))
+        lines.append(f"{e['boxes']:<6} {e['method']:<10} {e['band_m']:<8} {loc:>12}  " + "  ".join(f"{c:>17}" for c in cells))
     for e in report["summary"]:
-        if e["band_m"] == "all" and e["reasons"]:
+        if e["band_m"] in ("all", "top") and e["reasons"]:
             why = ", ".join(f"{k} {v}" for k, v in sorted(e["reasons"].items()))
-            lines.append(f"not located ({e['boxes']}, {e['method']}): {why}")
+            lines.append(f"not located ({e['boxes']}, {e['method']}{', top layer' if e['band_m'] == 'top' else ''}): {why}")
     c = report["counts"]
     if "face" in o["boxes"]:
         lines.append(f"face boxes: {c['face_hidden']} of {c['labelled']} labelled cartons left out (front face "
@@ -215,6 +252,9 @@ def format_report(report: dict) -> list[str]:
     t = report["timings_ms"]
     lines.append("per frame, ms (mean / p95): " + ", ".join(
         f"{k} {v['mean']:.1f} / {v['p95']:.1f}" for k, v in t.items()))
+    lines.append("locate CPU ms (process time, mean): " + ", ".join(
+        f"{k[len('locate_'):]} {v['mean']:.1f}/frame {v['per_detection']['mean']:.2f}/det"
+        for k, v in report.get("cpu_ms", {}).items()) + "; loop = coarse for all + 1 refine")
     lines.append("paper (Wei et al. 2023, Table 5, real rig, per-model mean position error): 1.01-1.21 cm")
     return lines
 

@@ -46,11 +46,14 @@ class ExtentConfig:
     min_gain: float = 0.1  # summed cost a crease must save over 'no crease'
     max_cut: float = 0.6  # a crease lies in the outer part of the box: at most this fraction from a side
     margin_px: int = 8  # rows and columns read around the box (level px)
-    strip_px: tuple[int, int] = (2, 10)  # the occlusion test's strip: this far beyond a side, full-res px
+    strip_px: tuple[int, int] = (2, 14)  # the occlusion test's strip: this far beyond a side, full-res px
+    passes: int = 2  # columns, rows, and columns again when the rows moved a lot
     work_area_px: int = 6000  # a larger box is downscaled 2x or 4x to about this many pixels
     near_px: float = 2.0  # a strip this much nearer than the face (disparity px) occludes it
     near_margin: float = 0.15  # and matches that much better (cost) there than at the face's depth or behind
     near_ncc: float = 0.7  # with at least this NCC
+    near_agree: float = 0.6  # the share of the strip's lines whose best residual is the strip's (within 1)
+    near_max_px: int = 48  # nearest residual the occlusion test searches (a carton 0.5 m nearer at 1.2 m: ~30)
 
 
 @dataclass(frozen=True)
@@ -122,14 +125,16 @@ def face_extent(gl: np.ndarray, gr: np.ndarray, xyxy_px, plane, geometry: RectGe
     d_left = float(geometry.disparity(n, c, x0, (y0 + y1) / 2))
     r0, r1 = reach_rows(box, cfg)
     r0, r1 = max(r0, 0), min(r1, h)
-    c0 = max(int(np.floor(x0 - max(d_left, 0.0))) - pad - cfg.dmax_px - 2 * s, 0)
+    c0 = max(int(np.floor(x0 - max(d_left, 0.0))) - pad - max(cfg.dmax_px, cfg.near_max_px) - 2 * s, 0)
     c1 = min(int(np.ceil(x1)) + pad, w)
     r1, c1 = r0 + (r1 - r0) // s * s, c0 + (c1 - c0) // s * s
     grid = _Grid(gl[r0:r1, c0:c1], gr[r0:r1, c0:c1], r0, c0, s, geometry, n, c, cfg)
     face = box.copy()
-    for _ in range(2):
+    face[0], face[2] = _split(grid, face, box, "cols", right_dir)
+    face[1], face[3] = _split(grid, face, box, "rows", right_dir)
+    if cfg.passes > 1 and (face[1] - box[1] > 0.2 * (box[3] - box[1]) or box[3] - face[3] > 0.2 * (box[3] - box[1])):
+        # A large top (or bottom) face took in much of the rows the columns were judged on: once more.
         face[0], face[2] = _split(grid, face, box, "cols", right_dir)
-        face[1], face[3] = _split(grid, face, box, "rows", right_dir)
     narrowed = tuple(side for k, side in enumerate(SIDES) if abs(face[k] - box[k]) > 0.25)
     occluded = tuple(side for k, side in enumerate(SIDES) if side not in narrowed and _nearer_beyond(grid, face, k, right_dir))
     return FaceExtent(face, narrowed, occluded)
@@ -177,20 +182,21 @@ class _Grid:
         origin = self.row0 if axis == "rows" else self.col0
         return int(round((pos - origin - (self.s - 1) / 2) / self.s))
 
-    def curves(self, r0: int, r1: int, c0: int, c1: int, axis: str) -> np.ndarray | None:
+    def curves(self, r0: int, r1: int, c0: int, c1: int, axis: str, hi: int | None = None) -> np.ndarray | None:
         """1 - NCC (N, hi - lo + 1) of band-wide row bands (axis 'rows', N = r1 - r0) or column strips
-        ('cols', N = c1 - c0) of the left window [r0, r1) x [c0, c1) (level indices), per residual."""
+        ('cols', N = c1 - c0) of the left window [r0, r1) x [c0, c1) (level indices), per residual lo..hi."""
         h, w = self.sl.shape
-        lo, hi = self.lo, self.hi
+        lo, hi = self.lo, self.hi if hi is None else hi
         r0, r1 = max(r0, 0), min(r1, h)
         if r1 - r0 < 3 or c1 - c0 < 3 or c0 < 0 or c1 > w:
             return None
-        U, V = np.meshgrid(self.full(np.arange(c0 - hi, c1 - lo), "cols"), self.full(np.arange(r0, r1), "rows"))
-        x_right = U - self.g.disparity(self.n, self.c, U, V)  # full-res, right eye, on the front plane
+        u = self.full(np.arange(c0 - hi, c1 - lo), "cols")[None, :]
+        v = self.full(np.arange(r0, r1), "rows")[:, None]
+        x_right = u - self.g.disparity(self.n, self.c, u, v)  # (R, C') full-res, right eye, on the front plane
         map_x = ((x_right - self.col0 - (self.s - 1) / 2) / self.s).astype(np.float32)
         if map_x.min() < 0:
             return None
-        map_y = np.repeat(np.arange(r0, r1, dtype=np.float32)[:, None], U.shape[1], axis=1)
+        map_y = np.repeat(np.arange(r0, r1, dtype=np.float32)[:, None], map_x.shape[1], axis=1)
         warped = cv2.remap(self.sr, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         left = self.sl[r0:r1, c0:c1]
         return _ncc_curves(left, warped, hi, lo, self.cfg.band_px, 0 if axis == "rows" else 1)
@@ -200,20 +206,29 @@ def _ncc_curves(left, warped, hi, lo, band, keep):
     """1 - NCC per line band and residual; left (R, C), warped (R, C + hi - lo) -> (R, n) for keep 0 (row
     bands), (C, n) for keep 1 (column strips), n = hi - lo + 1 residuals lo..hi."""
     R, C = left.shape
+    n = hi - lo + 1
     left = left.astype(np.float32)
-    # windows[:, a, :] is the warped strip under the left window at residual hi - a.
-    windows = np.lib.stride_tricks.sliding_window_view(warped.astype(np.float32), C, axis=1)[:, ::-1]  # (R, n, C)
-    if keep == 0:  # per row: sums along the row, then over `band` rows
-        sL, sLL = left.sum(axis=1)[:, None], (left * left).sum(axis=1)[:, None]  # (R, 1)
-        sW, sWW = windows.sum(axis=2), (windows * windows).sum(axis=2)  # (R, n)
+    warped = warped.astype(np.float32)
+    # Residual index j (residual lo + j) puts warped columns a .. a + C - 1 under the left window, a = n - 1 - j.
+    a = n - 1 - np.arange(n)
+    windows = np.lib.stride_tricks.sliding_window_view(warped, C, axis=1)[:, a]  # (R, n, C) view
+    if keep == 0:  # per row: sums along the row
+        cw = np.concatenate([np.zeros((R, 1), np.float32), np.cumsum(warped, axis=1)], axis=1)
+        cww = np.concatenate([np.zeros((R, 1), np.float32), np.cumsum(warped * warped, axis=1)], axis=1)
+        sW, sWW = cw[:, a + C] - cw[:, a], cww[:, a + C] - cww[:, a]  # (R, n)
+        sL, sLL = left.sum(axis=1), (left * left).sum(axis=1)  # (R,)
         sLW = np.matmul(windows, left[:, :, None])[:, :, 0]  # (R, n)
         n_px = band * C
-    else:  # per column: sums down the column, then over `band` columns
-        sL, sLL = left.sum(axis=0)[:, None], (left * left).sum(axis=0)[:, None]  # (C, 1)
-        sW, sWW = windows.sum(axis=0).T, (windows * windows).sum(axis=0).T  # (C, n)
+    else:  # per column: sums down the column
+        col, col2 = warped.sum(axis=0), (warped * warped).sum(axis=0)  # (C + n - 1,)
+        idx = a[None, :] + np.arange(C)[:, None]  # (C, n)
+        sW, sWW = col[idx], col2[idx]
+        sL, sLL = left.sum(axis=0), (left * left).sum(axis=0)  # (C,)
         sLW = np.einsum("rc,rkc->ck", left, windows)  # (C, n)
         n_px = band * R
-    sL, sLL, sW, sWW, sLW = (_band_sum(x.astype(np.float64), band) for x in (sL, sLL, sW, sWW, sLW))
+    # Then over `band` neighbouring lines, all five sums in one pass.
+    sums = _band_sum(np.concatenate([sL[:, None], sLL[:, None], sW, sWW, sLW], axis=1).astype(np.float64), band)
+    sL, sLL, sW, sWW, sLW = sums[:, :1], sums[:, 1:2], sums[:, 2:2 + n], sums[:, 2 + n:2 + 2 * n], sums[:, 2 + 2 * n:]
     num = sLW - sL * sW / n_px
     den = np.sqrt(np.maximum(sLL - sL * sL / n_px, 1e-6) * np.maximum(sWW - sW * sW / n_px, 1e-6))
     return 1.0 - num / den
@@ -223,9 +238,7 @@ def _band_sum(x: np.ndarray, band: int) -> np.ndarray:
     """Sum over `band` neighbouring lines (axis 0), centred, zero beyond the ends: (N, k) -> (N, k)."""
     c = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
     i = np.arange(x.shape[0])
-    top = np.minimum(i + band // 2 + 1, x.shape[0])
-    bottom = np.maximum(i - (band - 1) // 2, 0)
-    return c[top] - c[bottom]
+    return c[np.minimum(i + band // 2 + 1, x.shape[0])] - c[np.maximum(i - (band - 1) // 2, 0)]
 
 
 def _split(grid: _Grid, face, box, axis: str, right_dir) -> tuple[float, float]:
@@ -297,6 +310,7 @@ def _nearer_beyond(grid: _Grid, face, k: int, right_dir) -> bool:
     """
     cfg, g, s = grid.cfg, grid.g, grid.s
     fx0, fy0, fx1, fy1 = face
+    hi = int(np.ceil(cfg.near_max_px / s))  # an occluder may be much nearer than the face
     near_lo, near_hi = cfg.strip_px  # full-res px beyond the edge
     axis = "cols" if k in (0, 2) else "rows"
     edge = face[k]
@@ -307,7 +321,7 @@ def _nearer_beyond(grid: _Grid, face, k: int, right_dir) -> bool:
     if axis == "cols":
         bh = fy1 - fy0
         r0, r1 = grid.level(fy0 + 0.2 * bh, "rows"), grid.level(fy1 - 0.2 * bh, "rows")
-        C = grid.curves(r0, r1, l0, l1, "cols")
+        C = grid.curves(r0, r1, l0, l1, "cols", hi)
         mid = float(grid.full((r0 + r1 - 1) / 2, "rows"))
         ns = right_dir if k == 2 else -right_dir
         pos = grid.full(np.arange(l0, l1), "cols")
@@ -316,7 +330,7 @@ def _nearer_beyond(grid: _Grid, face, k: int, right_dir) -> bool:
     else:
         bw = fx1 - fx0
         c0, c1 = grid.level(fx0 + 0.2 * bw, "cols"), grid.level(fx1 - 0.2 * bw, "cols")
-        C = grid.curves(l0, l1, c0, c1, "rows")
+        C = grid.curves(l0, l1, c0, c1, "rows", hi)
         mid = float(grid.full((c0 + c1 - 1) / 2, "cols"))
         ns = g.up if k == 1 else -g.up
         pos = grid.full(np.arange(l0, l1), "rows")
@@ -327,10 +341,16 @@ def _nearer_beyond(grid: _Grid, face, k: int, right_dir) -> bool:
     curve = C.mean(axis=0)
     split = -grid.lo + int(np.ceil(cfg.near_px / s))  # residuals from near_px up
     near, rest = curve[split:].min(), curve[:split].min()
+    if not (1.0 - near > cfg.near_ncc and rest - near > cfg.near_margin):
+        return False
+    # One nearer surface: most lines of the strip agree on its residual (a chance match does not).
+    best = split + int(np.argmin(curve[split:]))
+    if np.mean(np.abs(np.argmin(C, axis=1) - best) <= 1) < cfg.near_agree:
+        return False
     # The perpendicular surface through this edge: its residual on each strip line.
     P = g.point([cu], [cv], g.disparity(grid.n, grid.c, cu, cv))[0]
     residual = (g.disparity(ns, float(ns @ P), pu, pv) - g.disparity(grid.n, grid.c, pu, pv)) / s
-    meets = float(_cost_at(C, residual[None, :], grid.lo, grid.hi).mean())
+    meets = float(_cost_at(C, residual[None, :], grid.lo, hi).mean())
     # Clearly nearer: a good match there, clearly better than at the face's depth or behind, and than a
     # surface meeting the face at this edge.
-    return bool(1.0 - near > cfg.near_ncc and rest - near > cfg.near_margin and meets - near > cfg.near_margin)
+    return bool(meets - near > cfg.near_margin)

@@ -283,7 +283,7 @@ class Locator:
         dv = (face[1] + face[3] - xyxy[1] - xyxy[3]) / 2
         moved = _Match((d0 + gu * du + gv * dv, gu, gv), fit.confidence, "ok", face, True, fit.distinct)
         again = refit(face, moved)
-        if again.reason != "ok" or abs(again.plane[0] - moved.plane[0]) > 1.0:
+        if again.reason != "ok":
             return moved  # too little of the face left to fit alone: the first plane stands
         return _Match(again.plane, again.confidence, "ok", face, True, fit.distinct)
 

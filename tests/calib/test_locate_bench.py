@@ -9,13 +9,18 @@ from edge_runtime.cli import main
 
 def test_one_scene_report(tmp_path, capsys):
     out = tmp_path / "r.json"
-    assert main(["calib", "locate-bench", "--scenes", "1", "--seed", "1001", "--methods", "box",
+    assert main(["calib", "locate-bench", "--scenes", "1", "--seed", "1001", "--methods", "box,box-coarse",
                  "--boxes", "truth,face", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "localization benchmark: 1 scenes (seeds 1001..1001)" in text
-    assert "truth  box   all" in text and "face   box   1.0-1.5" in text
+    assert "truth  box        all" in text and "face   box        1.0-1.5" in text
     assert "per frame, ms (mean / p95): rectify" in text and "1.01-1.21 cm" in text
+    assert "locate CPU ms (process time, mean): box " in text and "loop = coarse for all + 1 refine" in text
+    assert "truth  box        top" in text and "truth  box-coarse" in text
     report = json.loads(out.read_text())
+    cpu = report["cpu_ms"]
+    assert cpu["locate_box-coarse"]["mean"] < cpu["locate_box"]["mean"]  # coarse is the cheap pass
+    assert cpu["locate_loop"]["per_detection"]["n"] == 1
     assert report["counts"]["scenes"] == 1 and report["counts"]["labelled"] > 3
     rows = {(e["boxes"], e["band_m"]): e for e in report["summary"] if e["method"] == "box"}
     face = rows[("face", "all")]
@@ -27,7 +32,7 @@ def test_one_scene_report(tmp_path, capsys):
 
 def test_bad_arguments_are_one_line_errors(capsys):
     assert main(["calib", "locate-bench", "--scenes", "1", "--methods", "dense"]) == 2
-    assert "unknown locate method 'dense'" in capsys.readouterr().err
+    assert "unknown locate method 'dense'; expected one of box, sgbm, box-wide" in capsys.readouterr().err
     assert main(["calib", "locate-bench", "--scenes", "1", "--boxes", "model"]) == 2
     assert "--boxes model needs --model" in capsys.readouterr().err
     assert main(["calib", "locate-bench", "--conditions", "foggy"]) == 2

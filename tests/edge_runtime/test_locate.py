@@ -117,3 +117,50 @@ def test_sim_scenes_with_front_face_boxes_meet_the_5_mm_mean(rig_name):
     # The issue's target is mean <= 5 mm, p95 <= 12 mm; `coldpick calib locate-bench` measures it on 40
     # scenes. Two scenes give too few faces for a stable p95, so this test bounds it at 15 mm.
     assert errs.mean() <= 5.0 and np.percentile(errs, 95) <= 15.0, (errs.mean(), np.percentile(errs, 95))
+
+
+def _sim_carton(seed: int, carton_id: int):
+    """One carton of a sim scene under cold noise: (sample, its truth, its front-face outline box)."""
+    sample = synthesize(RIG, seed, SceneConfig(distance_m=(1.0, 2.5)), Conditions.preset("cold"))
+    truth = next(t for t in sample.truth if t.carton_id == carton_id)
+    return sample, truth, _face_box_rect(CAL, RIG, sample.render.scene.carton(carton_id))
+
+
+def test_a_top_layer_cartons_true_box_with_its_top_face_gives_the_front_face_centre():
+    """Seed 1010, carton 1: a one-layer stack below the camera, so its visible box takes in 22 px of top face."""
+    sample, truth, face = _sim_carton(1010, 1)
+    assert truth.layer == max(t.layer for t in sample.truth)  # the top layer: the planner picks it first
+    box = truth.left.xyxy_px
+    assert face[1] - box[1] > 15  # the box reaches well above the front face
+    located = Locator(CAL, min_confidence=0.7).refine_one(sample.left, sample.right, box)
+    assert located.ok[0] and located.refined[0], located.reason
+    assert abs(located.face_xyxy_px[0, 1] - face[1]) < 2.0  # narrowed to the front face's top edge
+    err_mm = np.linalg.norm(located.xyz_world_m[0] - truth.face_centre_world_m) * 1e3
+    wide = Locator(CAL, min_confidence=0.7, narrow=False).refine_one(sample.left, sample.right, box)
+    wide_mm = np.linalg.norm(wide.xyz_world_m[0] - truth.face_centre_world_m) * 1e3
+    # Within the issue's p95 bound (12 mm) for this one carton; the box's own centre is 2-3 cm off.
+    assert err_mm <= 12.0 and wide_mm > 20.0, (err_mm, wide_mm)
+
+
+def test_a_carton_whose_face_a_nearer_surface_bounds_is_rejected_as_occluded():
+    """Seed 1019, carton 6: something nearer hides the bottom 6 px of its front face."""
+    sample, truth, face = _sim_carton(1019, 6)
+    box = truth.left.xyxy_px
+    assert face[3] - box[3] > 4  # the face goes on below the visible box
+    located = Locator(CAL, min_confidence=0.7).refine_one(sample.left, sample.right, box)
+    assert located.reason == ("occluded",) and not located.ok[0]
+    assert np.isnan(located.xyz_world_m[0]).all()
+
+
+def test_coarse_locates_every_box_cheaply_and_refine_one_matches_the_full_pass(planar):
+    left, right, faces, boxes = planar
+    locator = Locator(CAL)
+    coarse = locator.locate(left, right, _dets(boxes), refine=False)
+    full = locator.locate(left, right, _dets(boxes))
+    assert coarse.ok.all() and not coarse.refined.any() and full.refined.all()
+    truth_cam = np.array([c for c, *_ in faces])
+    # Coarse: the disparity to about a pixel at its level, so centimetres in depth; enough to order rows.
+    assert np.abs(coarse.xyz_cam_m - truth_cam).max() < 0.1
+    one = locator.refine_one(left, right, _dets(boxes)[1])
+    np.testing.assert_allclose(one.xyz_world_m[0], full.xyz_world_m[1], atol=1e-9)
+    assert one.reason[0] == full.reason[1] == "ok"

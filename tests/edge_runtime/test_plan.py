@@ -50,6 +50,34 @@ def test_low_confidence_and_failed_locates_are_never_picked():
     assert choice.low_confidence == 1 and choice.candidates == 3
 
 
+def test_with_refine_only_the_chosen_carton_is_refined_and_a_rejected_one_makes_way():
+    # Coarse positions: 1 and 2 form the top row; 2 is nearer the tool (x=0.2). The refine rejects 2
+    # (occluded), so 1 is refined and picked, at its refined position; carton 0 is never refined.
+    coarse = np.array([[0.3, 1.5, 0.5], [1.8, 1.5, 1.4], [1.0, 1.5, 1.45]])
+    refined = {1: (np.array([1.79, 1.52, 1.41]), 0.9, True), 2: (np.full(3, np.nan), 0.0, False)}
+    asked = []
+
+    def refine(i):
+        asked.append(i)
+        return refined[i]
+
+    choice = choose_target(coarse, np.ones(3), np.ones(3, bool), TOOL, PLANNER, WORKSPACE, [], refine=refine)
+    assert asked == [2, 1]
+    assert choice.target.index == 1 and choice.refined == 2 and choice.refine_rejected == 1
+    np.testing.assert_allclose(choice.target.face_world_m, [1.79, 1.52, 1.41])
+    assert choice.target.confidence == 0.9
+    np.testing.assert_allclose(coarse[2], [1.0, 1.5, 1.45])  # the caller's arrays are left alone
+
+
+def test_a_refined_carton_that_leaves_the_top_row_is_not_picked_over_the_new_top():
+    coarse = np.array([[1.0, 1.5, 1.40], [1.6, 1.5, 1.38]])
+    # Refined, carton 0 turns out lower (its box took in its top face): carton 1 is the top row then.
+    refined = {0: (np.array([1.0, 1.5, 1.20]), 0.95, True), 1: (np.array([1.6, 1.5, 1.37]), 0.95, True)}
+    choice = choose_target(coarse, np.ones(2), np.ones(2, bool), np.array([1.0, 1.0, 1.4]), PLANNER, WORKSPACE, [],
+                           refine=lambda i: refined[i])
+    assert choice.target.index == 1 and choice.refined == 2
+
+
 def test_nothing_sure_means_no_target():
     assert choose([[1.0, 1.5, 1.0]], conf=[0.1]).target is None
     assert choose(np.zeros((0, 3))).target is None
