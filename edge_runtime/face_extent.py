@@ -224,7 +224,7 @@ def _ncc_curves(left, warped, hi, lo, band, keep):
         idx = a[None, :] + np.arange(C)[:, None]  # (C, n)
         sW, sWW = col[idx], col2[idx]
         sL, sLL = left.sum(axis=0), (left * left).sum(axis=0)  # (C,)
-        sLW = np.einsum("rc,rkc->ck", left, windows)  # (C, n)
+        sLW = np.stack([(left * warped[:, j:j + C]).sum(axis=0) for j in a], axis=1)  # (C, n)
         n_px = band * R
     # Then over `band` neighbouring lines, all five sums in one pass.
     sums = _band_sum(np.concatenate([sL[:, None], sLL[:, None], sW, sWW, sLW], axis=1).astype(np.float64), band)
