@@ -36,8 +36,9 @@ from firmware_protocol.errors import CommandFailed
 
 STAGES = ("capture", "rectify", "letterbox", "infer", "nms", "locate", "plan", "link")
 # CPU time of the whole process (every thread) per span: robust to other processes loading the machine.
-# The Detector times letterbox, infer and nms itself, so on CPU they are one span, "detect".
-CPU_SPANS = ("capture", "rectify", "detect", "locate", "plan", "link", "e2e")
+# Perception times letterbox, infer, nms and the coarse locate itself, so on CPU they are one span,
+# "detect+coarse"; "refine" is the planner's refine of the carton it picks (the rest of "locate").
+CPU_SPANS = ("capture", "rectify", "detect+coarse", "refine", "plan", "link", "e2e")
 EMULATOR_TIME_SCALE = 1000.0
 MOTION_WAIT_S = 5.0
 
@@ -93,7 +94,8 @@ class Run:
     cpu_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in CPU_SPANS})
     wall_s: float = 0.0  # timed wall time (motion waits excluded)
     detections: int = 0
-    located: int = 0
+    located: int = 0  # detections with a (coarse or refined) face
+    refined: int = 0  # detections the planner had refined (the target, and any the refine rejected first)
     moves: int = 0
     refused: int = 0  # commands the MCU refused (counted, never hidden)
     overlap: bool = False
@@ -112,6 +114,7 @@ class Run:
         self.wall_s += other.wall_s
         self.detections += other.detections
         self.located += other.located
+        self.refined += other.refined
         self.moves += other.moves
         self.refused += other.refused
 
@@ -132,19 +135,33 @@ def _capture(capture: Capture, stages: Stages) -> tuple[StereoFrame, np.ndarray,
 
 
 def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dict, run: Run) -> float | None:
-    """detect -> locate -> plan -> link for one rectified pair; returns the motion seq to wait for."""
-    p, m = stages.perception, stages.config.model
+    """detect -> locate -> plan -> link for one rectified pair; returns the motion seq to wait for.
+
+    As the loop does it (Perception.on_rectified, then choose_target with the frame's refine callback):
+    a coarse location for every detection, the full refine only for the carton the planner picks. The
+    refine runs inside the planner's choice; its time is counted in "locate", not in "plan".
+    """
+    p = stages.perception
     cpu = ms["cpu"]
     c_detect = time.process_time()
-    dets, timing = p.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
-                                     max_det=m.max_det)
-    ms.update(letterbox=timing.letterbox_ms, infer=timing.infer_ms, nms=timing.nms_ms)
-    c0, t0 = time.process_time(), time.monotonic()
-    located = p.locator.locate(left_rect, right_rect, dets)
-    c1, t1 = time.process_time(), time.monotonic()
+    seen = p.on_rectified(left_rect, right_rect, {})
+    c_plan = time.process_time()
+    cpu_refine = 0.0
+    refine = seen.refine
+    if refine is not None:
+        def refine_timed(i: int):
+            nonlocal cpu_refine
+            c = time.process_time()
+            try:
+                return refine(i)
+            finally:
+                cpu_refine += time.process_time() - c
+    else:
+        refine_timed = None
+    t1 = time.monotonic()
     tool = stages.picker.tool_world_m()
-    choice = choose_target(located.xyz_world_m, located.confidence, located.ok, tool, stages.config.planner,
-                           stages.config.workspace)
+    choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok, tool, stages.config.planner,
+                           stages.config.workspace, refine=refine_timed)
     c2, t2 = time.process_time(), time.monotonic()
     seq = None
     try:
@@ -158,11 +175,14 @@ def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dic
     except CommandFailed:
         run.refused += 1
     c3, t3 = time.process_time(), time.monotonic()
-    ms.update(locate=(t1 - t0) * 1e3, plan=(t2 - t1) * 1e3, link=(t3 - t2) * 1e3)
-    cpu.update(detect=(c0 - c_detect) * 1e3, locate=(c1 - c0) * 1e3, plan=(c2 - c1) * 1e3, link=(c3 - c2) * 1e3,
-               e2e=(c3 - cpu["t0"]) * 1e3)
-    run.detections += len(dets)
-    run.located += int(np.asarray(located.ok).sum())
+    sm = seen.stage_ms  # letterbox, infer, nms, locate (coarse + the refine), from the loop's own timing
+    ms.update(letterbox=sm["letterbox"], infer=sm["infer"], nms=sm["nms"], locate=sm["locate"],
+              plan=(t2 - t1) * 1e3 - seen.refine_ms, link=(t3 - t2) * 1e3)
+    cpu.update({"detect+coarse": (c_plan - c_detect) * 1e3, "refine": cpu_refine * 1e3,
+                "plan": (c2 - c_plan - cpu_refine) * 1e3, "link": (c3 - c2) * 1e3, "e2e": (c3 - cpu["t0"]) * 1e3})
+    run.detections += len(seen.dets)
+    run.located += int(np.asarray(seen.ok).sum())
+    run.refined += choice.refined
     return seq
 
 

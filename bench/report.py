@@ -197,7 +197,8 @@ def _stage_section(r: dict[str, Any], rel: Path, figures: list[Path]) -> str:
     if cpu:
         bare = r["peers"]["bare_ort"].get("cpu_ms", {})
         out += ["", "CPU time of the process (all its threads) per frame: what each span costs in work, whatever "
-                "else runs on the machine. detect = letterbox + infer + nms.", "",
+                "else runs on the machine. detect+coarse = letterbox + infer + nms + the coarse locate of every box; "
+                "refine = the full locate of the carton the planner picks.", "",
                 "| span | CPU ms p50 | p95 |", "|---|---|---|"]
         out += [f"| {k} | {_f(v.get('p50'), 2)} | {_f(v.get('p95'), 2)} |" for k, v in cpu.items()]
         if bare:
@@ -218,9 +219,9 @@ def _overhead_section(r: dict[str, Any]) -> str:
            ", ".join(f"{name} {ms:.2f} ms" for ms, name in others) + "."]
     loc = loop["stage_ms"]["locate"]["p50"]
     if loop["detections_per_frame"]:
-        text.append(f"Locate handles {loop['detections_per_frame']:.1f} detections a frame, "
-                   f"{loc / loop['detections_per_frame']:.2f} ms each at p50 (its whole-frame grey pyramids "
-                   "included).")
+        text.append(f"Locate finds a coarse face for each of {loop['detections_per_frame']:.1f} detections a "
+                   f"frame and refines {loop.get('refined_per_frame', 0):.2f} a frame (the carton the planner "
+                   f"picks, and any the refine rejected first): {loc:.2f} ms p50 for all of it.")
     return "## What the loop costs beyond inference\n\n" + " ".join(text) + "\n"
 
 

@@ -146,6 +146,7 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
                        **{s: [round(v, 3) for v in run.stage_ms[s]] for s in STAGES}},
         "detections_per_frame": round(run.detections / max(1, run.frames), 2),
         "located_per_frame": round(run.located / max(1, run.frames), 2),
+        "refined_per_frame": round(run.refined / max(1, run.frames), 2),
         "moves": run.moves, "refused": run.refused, "open_s": {k: round(v, 3) for k, v in stages.open_s.items()},
     }
 

@@ -87,6 +87,10 @@ class Perception:
         t = time.monotonic()
         left_rect, right_rect = self.rectifier.rectify(frame.left, frame.right)
         stage_ms["rectify"] = (time.monotonic() - t) * 1e3
+        return self.on_rectified(left_rect, right_rect, stage_ms)
+
+    def on_rectified(self, left_rect: np.ndarray, right_rect: np.ndarray, stage_ms: dict[str, float]) -> Seen:
+        """detect -> locate on an already rectified pair (the bench rectifies in its own span or thread)."""
         m = self.model_cfg
         dets, timing = self.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
                                             max_det=m.max_det)
