@@ -43,7 +43,7 @@ class ExtentConfig:
     dmax_px: int = 8
     other_penalty: float = 0.2  # per band, for the 'any other surface' label (see the module docstring)
     other_min_px: int = 2  # 'other surface' means a residual at least this far from the plane
-    min_gain: float = 0.1  # summed cost a crease must save over 'no crease'
+    min_gain: float = 0.5  # summed cost a crease must save over 'no crease'
     max_cut: float = 0.6  # a crease lies in the outer part of the box: at most this fraction from a side
     margin_px: int = 8  # rows and columns read around the box (level px)
     strip_px: tuple[int, int] = (2, 14)  # the occlusion test's strip: this far beyond a side, full-res px

@@ -97,7 +97,7 @@ class Locator:
     def __init__(self, calibration: Calibration, method: str = "box", *, z_range_m: tuple[float, float] = (0.5, 4.0),
                  inner_frac: float = 0.7, outline_frac: float = 0.08, min_confidence: float = 0.5,
                  coarse_area_px: int = 3000, sgbm_scale: float = 0.5, narrow: bool = True,
-                 extent: ExtentConfig = ExtentConfig()):
+                 extent: ExtentConfig = ExtentConfig(), max_refine_shift_px: float = 0.25):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -110,6 +110,7 @@ class Locator:
         self.outline_frac = outline_frac
         self.sgbm_scale = sgbm_scale
         self.narrow = narrow
+        self.max_refine_shift_px = max_refine_shift_px
         self.extent = extent
         Q = calibration.rect.Q
         self._Q = Q
@@ -253,20 +254,35 @@ class Locator:
         gl, gr = pair.rows(min(reach[0], int(np.floor(y0 - self.outline_frac * bh)) - 2),
                            max(reach[1], int(np.ceil(y1 + self.outline_frac * bh)) + 2))
         inner = self._inner(xyxy, self.inner_frac, w, h)
-        best = self._fit(gl, gr, xyxy, inner, coarse) if not np.isnan(coarse.plane[0]) else coarse
+        best = self._kept(self._fit(gl, gr, xyxy, inner, coarse), coarse) if not np.isnan(coarse.plane[0]) else coarse
         if best.confidence < self.min_confidence:
             # A plain face has nothing to match inside: let the carton's outline, tape and edges carry it.
             grown = _clip_box((x0 - self.outline_frac * bw, y0 - self.outline_frac * bh,
                                x1 + self.outline_frac * bw, y1 + self.outline_frac * bh), w, h)
             if grown is not None:
                 start = self._coarse_match(pair, grown, np.asarray(xyxy, np.float64))
-                outline = self._fit(gl, gr, xyxy, grown, start) if not np.isnan(start.plane[0]) else start
+                # Checked against the inner part's coarse peak when there is one: the grown region also
+                # takes in what is around the carton.
+                outline = self._kept(self._fit(gl, gr, xyxy, grown, start), coarse if coarse.reason == "ok" else start) \
+                    if not np.isnan(start.plane[0]) else start
                 if outline.confidence > best.confidence:
                     best = outline
         if best.reason != "ok" or not self.narrow:
             return _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct)
         return self._narrowed(gl, gr, xyxy, best,
                               lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start))
+
+    def _kept(self, fit: _Match, coarse: _Match) -> _Match:
+        """The sub-pixel fit, or the coarse disparity when the fit left the coarse peak.
+
+        Measured on front-face boxes of 40 sim scenes (265 faces): where the fit lands within 0.25 px of
+        the coarse peak it is the closer one 57-73 % of the time; further out the coarse one is (58-69 %),
+        and those fits hold the depth tail (stretch film over a face, condensation that differs between the
+        eyes, a tilt gone wrong). Hence max_refine_shift_px = 0.25.
+        """
+        if fit.reason != "ok" or coarse.reason != "ok" or abs(fit.plane[0] - coarse.plane[0]) <= self.max_refine_shift_px:
+            return fit
+        return _Match(coarse.plane, fit.confidence, "ok", fit.face, True, fit.distinct)
 
     def _narrowed(self, gl, gr, xyxy, fit: _Match, refit) -> _Match:
         """Narrow the box to the front face under fit's plane, fit again there, and test for occluders."""
