@@ -14,7 +14,9 @@ Each row band (BAND rows x the face's central columns, x-gradient images, so hor
 carry no disparity, drop out) gets a cost curve 1 - NCC over residual disparities dmin..dmax relative to
 the front plane. The crease is the v_c that minimizes the summed cost of the rows under its hypothesis
 (the 'other surface' label pays `other_penalty` per row: a free minimum over many residuals is lower
-than the one at 0 by chance). Columns first (over the face's central rows), then rows (over the
+than the one at 0 by chance), less a bonus for a shading step there (two faces of one carton, or two
+cartons, are lit apart), counted only where the rows beyond match no better on the front plane than
+off it (`edge_front_tolerance`): print inside a face has steps too. Columns first (over the face's central rows), then rows (over the
 narrowed columns), twice.
 
 Occlusion: a strip just outside each side that matches clearly NEARER than the face (residual >=
@@ -47,6 +49,8 @@ class ExtentConfig:
     max_cut: float = 0.6  # a crease lies in the outer part of the box: at most this fraction from a side
     margin_px: int = 8  # rows and columns read around the box (level px)
     strip_px: tuple[int, int] = (2, 14)  # the occlusion test's strip: this far beyond a side, full-res px
+    edge_weight: float = 3.0  # weight of the shading step at a crease (two faces of one carton are lit apart)
+    edge_front_tolerance: float = 0.05  # per line: how front-like the lines beyond a crease may match
     passes: int = 2  # columns, rows, and columns again when the rows moved a lot
     work_area_px: int = 6000  # a larger box is downscaled 2x or 4x to about this many pixels
     near_px: float = 2.0  # a strip this much nearer than the face (disparity px) occludes it
@@ -165,6 +169,7 @@ class _Grid:
             size = (crop_l.shape[1] // s, crop_l.shape[0] // s)
             crop_l = cv2.resize(crop_l, size, interpolation=cv2.INTER_AREA)
             crop_r = cv2.resize(crop_r, size, interpolation=cv2.INTER_AREA)
+        self.grey = crop_l.astype(np.float32)  # the left eye's grey levels, for the crease's shading step
         self.sl = cv2.Sobel(crop_l, cv2.CV_32F, 1, 0, ksize=3)  # horizontal edges carry no disparity
         self.sr = cv2.Sobel(crop_r, cv2.CV_32F, 1, 0, ksize=3)
         self.row0, self.col0, self.s = row0, col0, s
@@ -287,9 +292,36 @@ def _split(grid: _Grid, face, box, axis: str, right_dir) -> tuple[float, float]:
         model = np.where(visible[:, None], _cost_at(C, residual, lo, hi), np.inf)
         cost = np.where(beyond, np.minimum(model, other[None, :]), C[None, :, j0])
         total = (cost * inside[None, :]).sum(axis=1)
+        if cfg.edge_weight > 0:
+            # A shading step helps place a crease only where the stereo says the lines beyond it are not the
+            # front face (they match better off the plane than on it): print inside a face has steps too.
+            off_plane = ((C[None, :, j0] - np.minimum(model, other[None, :])) * (beyond & inside[None, :])).sum(axis=1)
+            bonus = cfg.edge_weight * _steps(grid, axis, cand, step, (r0, r1) if axis == "cols" else (c0, c1))
+            n_beyond = (beyond & inside[None, :]).sum(axis=1)
+            total = total - np.where(off_plane > -cfg.edge_front_tolerance * n_beyond, bonus, 0.0)
         best = int(np.argmin(total))
         out.append(float(cand[best]) if total[0] - total[best] > cfg.min_gain else float(edge))
     return out[0], out[1]
+
+
+def _steps(grid: _Grid, axis: str, cand: np.ndarray, step: float, span: tuple[int, int], cap: float = 10.0) -> np.ndarray:
+    """Shading step at each crease candidate (K,): |median inside - median outside| of 3-line bands over
+    the lines `span` (level indices across the axis), in units of the face's own spread; 0 at the box edge."""
+    a, b = span
+    img = grid.grey[a:b, :] if axis == "cols" else grid.grey[:, a:b].T  # (lines across, positions along)
+    prof = np.median(img, axis=0)  # (P,) the median grey level of each column (row) over the span
+    spread = float(np.median(np.abs(img - np.median(img)))) + 1.0
+    padded = np.concatenate([[prof[0]] * 3, prof, [prof[-1]] * 3])
+    med3 = np.median(np.stack([padded[:-2], padded[1:-1], padded[2:]]), axis=0)  # med3[k] = median(prof[k-3:k])
+    j = np.array([grid.level(p + 0.5 * step * grid.s, axis) for p in cand])  # first level line inside the face
+    j = np.clip(j, 0, len(prof) - 1)
+    if step > 0:  # inside: j .. j + 2, outside: j - 3 .. j - 1
+        inside, outside = med3[j + 3], med3[j]
+    else:  # inside: j - 2 .. j, outside: j + 1 .. j + 3
+        inside, outside = med3[j + 1], med3[j + 4]
+    out = np.minimum(np.abs(inside - outside) / spread, cap)
+    out[0] = 0.0
+    return out
 
 
 def _cost_at(C: np.ndarray, residual: np.ndarray, lo: int, hi: int) -> np.ndarray:

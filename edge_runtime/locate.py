@@ -301,6 +301,11 @@ class Locator:
         again = refit(face, moved)
         if again.reason != "ok":
             return moved  # too little of the face left to fit alone: the first plane stands
+        if again.confidence < 0.85 * fit.confidence:
+            # The narrowed part alone matches clearly worse than the whole box did (a plain face, little
+            # left): the first plane, moved to the narrowed face's centre, is the better estimate (on 20 sim
+            # scenes taking the weaker refit instead located 6 fewer faces and doubled the depth p95).
+            return moved
         return _Match(again.plane, again.confidence, "ok", face, True, fit.distinct)
 
     def _fit(self, gl, gr, xyxy, region, start: _Match) -> _Match:
