@@ -4,7 +4,9 @@ Choice (a pure function of the located cartons): boxes that lie mostly inside mo
 (`covered_by_better`: one straddling two cartons) are left out by the loop; cartons whose stereo match is less confident than
 `planner.min_confidence` are never picked; of the rest, the top row goes first (face centres within
 `row_tolerance_m` of the highest), and within it the carton nearest the tool. A carton whose standoff or
-face point lies outside the workspace envelope, or that was skipped earlier, is passed over.
+face point lies outside the workspace envelope, or that was skipped earlier, is passed over. The loop
+gives coarse face centres and a `refine` callback: the carton chosen is refined (the locate stage's full
+sub-pixel fit and front-face narrowing) and the choice made again, so only the target pays for it.
 
 The sequence (every point is checked against the envelope before its move is sent, in `Picker.move`):
 
