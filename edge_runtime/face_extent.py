@@ -10,18 +10,19 @@ locate stage's fit), so each box side is tested with two hypotheses along its ro
     the front through the crease line, whose disparity the geometry predicts exactly (horizontal for the
     top, vertical for the sides, world up from T_world_cam), or any other surface at a different depth.
 
-Each row band (BAND rows x the face's central columns, x-gradient images, so horizontal edges, which
+Each row band (band_px rows x the face's central columns, x-gradient images, so horizontal edges, which
 carry no disparity, drop out) gets a cost curve 1 - NCC over residual disparities dmin..dmax relative to
 the front plane. The crease is the v_c that minimizes the summed cost of the rows under its hypothesis
 (the 'other surface' label pays `other_penalty` per row: a free minimum over many residuals is lower
 than the one at 0 by chance), less a bonus for a shading step there (two faces of one carton, or two
 cartons, are lit apart), counted only where the rows beyond match no better on the front plane than
-off it (`edge_front_tolerance`): print inside a face has steps too. Columns first (over the face's central rows), then rows (over the
-narrowed columns), twice.
+off it (`edge_front_tolerance`): print inside a face has steps too. Columns first (over the face's
+central rows), then rows (over the narrowed columns), then columns again if the rows moved a lot.
 
-Occlusion: a strip just outside each side that matches clearly NEARER than the face (residual >=
-`near_px`) means something in front bounds the visible part there, so the face's true extent, and its
-centre, are unknown.
+Occlusion: a strip just outside a side that was not narrowed, matching clearly NEARER than the face
+(residual >= `near_px`, up to `near_max_px`, the strip's lines agreeing, and not explained by a surface
+meeting the face at that edge), means something in front bounds the visible part there, so the face's
+true extent, and its centre, are unknown.
 
     extent = face_extent(gl, gr, xyxy_px, plane, geometry)   # extent.xyxy_px, extent.occluded
 """
@@ -38,7 +39,7 @@ SIDES = ("left", "top", "right", "bottom")
 
 @dataclass(frozen=True)
 class ExtentConfig:
-    """Tuning of the narrowing; measured on sim scenes 1000-1009 (`coldpick calib locate-bench`)."""
+    """Tuning of the narrowing and the occlusion test; chosen on sim scenes 1000-1019 (`calib locate-bench`)."""
 
     band_px: int = 5  # rows (columns) per cost band: fewer is noisier, more smears the crease
     dmin_px: int = -24  # residual disparities searched, relative to the front plane
