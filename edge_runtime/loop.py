@@ -58,7 +58,7 @@ class Seen:
 
     dets: np.ndarray
     xyz_world_m: np.ndarray  # (M, 3)
-    confidence: np.ndarray  # (M,) the refined match's; 1.0 on a coarse face (the planner refines it first)
+    confidence: np.ndarray  # (M,) the match's: coarse until refined
     ok: np.ndarray  # (M,) bool
     stage_ms: dict[str, float]
     left_rect: np.ndarray | None = None  # (H, W, 3) the image the boxes are in, for the console
@@ -105,9 +105,10 @@ class Perception:
                     stage_ms, left_rect, bool(getattr(timing, "truncated", False)),
                     np.array(located.refined, dtype=bool).reshape(-1), tuple(located.reason))
         if not self.refine_all:
-            # A coarse match's confidence is not the one the threshold was set on: trust is decided after
-            # the refine, so every coarse face is a candidate.
-            seen.confidence[seen.ok] = 1.0
+            # The planner gates coarse faces on their coarse confidence: a refine costs ~10 ms, and on 20 sim
+            # scenes (shipped model's boxes) the coarse confidence kept 154 of the 158 boxes that refine to
+            # >= 0.7 and dropped 15 of the 18 that do not; in the live stack a plain face would otherwise
+            # be refined, rejected and replaced several times a frame.
             seen.refine = lambda i: self._refine(seen, left_rect, right_rect, i)
         return seen
 

@@ -113,8 +113,9 @@ def choose_target(
 
     With `refine`, the given positions are coarse (edge_runtime.locate, refine=False): the carton chosen
     is refined (`refine(i)` -> its accurate face centre (3,) world m, confidence, ok) and the choice made
-    again with that, until the carton chosen is one already refined. A carton the refine rejects drops
-    out, so the next one is tried; at most every carton is refined once. The target is always refined.
+    again with that, until the carton chosen is one already refined (a refined carton still in the top row
+    goes before unrefined ones there). A carton the refine rejects drops out, so the next one is tried; at
+    most every carton is refined once. The target is always refined.
     """
     if refine is None:
         return _choose(xyz_world_m, confidence, ok, tool_world_m, planner, workspace, skipped_world_m)
@@ -123,7 +124,10 @@ def choose_target(
     good = np.array(ok, dtype=bool).reshape(-1)
     done: list[int] = []
     while True:
-        choice = _choose(xyz, conf, good, tool_world_m, planner, workspace, skipped_world_m)
+        # A refined carton still in the top row is taken over an unrefined neighbour nearer the tool: the
+        # coarse centres move when refined, and chasing the nearest would refine the whole row every frame.
+        choice = _choose(xyz, conf, good, tool_world_m, planner, workspace, skipped_world_m,
+                         [i for i in done if good[i]])
         if choice.target is None or choice.target.index in done:
             break
         i = choice.target.index
@@ -135,8 +139,8 @@ def choose_target(
 
 
 def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, workspace: WorkspaceConfig,
-            skipped_world_m) -> Choice:
-    """choose_target on fixed positions."""
+            skipped_world_m, prefer: list[int] = ()) -> Choice:
+    """choose_target on fixed positions; within the top row, the cartons in `prefer` (refined) go first."""
     xyz_world_m = np.asarray(xyz_world_m, dtype=np.float64).reshape(-1, 3)
     confidence = np.asarray(confidence, dtype=np.float64).reshape(-1)
     ok = np.asarray(ok, dtype=bool).reshape(-1)
@@ -166,6 +170,8 @@ def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, w
     idx = np.array(pickable)
     top_z = xyz_world_m[idx, 2].max()
     row = idx[xyz_world_m[idx, 2] >= top_z - planner.row_tolerance_m]
+    preferred = np.array([i for i in row if i in prefer], dtype=int)
+    row = preferred if len(preferred) else row
     dist = np.linalg.norm(xyz_world_m[row] - np.asarray(tool_world_m, dtype=np.float64), axis=1)
     best = int(row[int(np.argmin(dist))])
     face = xyz_world_m[best].copy()
