@@ -17,7 +17,7 @@ examples:
   coldpick bench --quick                                  a small run of the shipped model (under a minute)
   coldpick bench --frames 300 --json                      the loop only; last line is the headline JSON
   coldpick bench --build-variants --variants all --scales n --imgsz 416 640      build then time a subset
-  coldpick bench --build-variants --weights models/weights/coldpick-all-n-416.pt \\
+  coldpick bench --build-variants --weights models/weights/coldpick-all-n-384x640.pt \\
                  --report docs/benchmarks --markdown docs/benchmarks.md     everything: regenerates the docs
   coldpick bench --render docs/benchmarks/bench.json --markdown docs/benchmarks.md   page from saved numbers
 """

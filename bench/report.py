@@ -23,7 +23,7 @@ from bench.pipeline import STAGES
 # Table 2's 31.6 FPS) and in 30.960 s for `all`.
 PAPER_RTX3060_MS = 31.6
 PAPER_RTX3060_ALL_MS = 31.0
-REGENERATE = ("coldpick bench --build-variants --weights models/weights/coldpick-all-n-416.pt "
+REGENERATE = ("coldpick bench --build-variants --weights models/weights/coldpick-all-n-384x640.pt "
               "--report docs/benchmarks --markdown docs/benchmarks.md")
 
 

@@ -89,7 +89,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        epilog="examples:\n"
                               "  coldpick calib locate-bench --scenes 40\n"
                               "  coldpick calib locate-bench --boxes truth,model --model models/weights/"
-                              "coldpick-all-n-416.onnx --methods box\n"
+                              "coldpick-all-n-384x640.onnx --methods box\n"
                               "  coldpick calib locate-bench --rig distorted --calib calib.json --json r.json --plot r.png",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenes", type=int, default=40, help="scenes to render (default 40)")

@@ -104,7 +104,7 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
         from edge_runtime.detector import Detector
 
         if not options.model:
-            raise CalibrationError("--boxes model needs --model PATH.onnx (e.g. models/weights/coldpick-all-n-416.onnx)")
+            raise CalibrationError("--boxes model needs --model PATH.onnx (e.g. models/weights/coldpick-all-n-384x640.onnx)")
         detector = Detector(options.model, threads=2)
         detector.warmup()
     config = SceneConfig(distance_m=tuple(options.distance_m))

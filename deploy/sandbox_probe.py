@@ -8,7 +8,7 @@ default, is a byte-for-byte rebuild of systemd's filter; `mdwe` is the prctl; `b
 proves that it bites (a W+X mapping must be refused), then runs the runtime's native code paths:
 numpy, OpenCV (remap, blur, JPEG), pyserial and an ONNX Runtime session with 2 intra-op threads.
 
-    python -m deploy.sandbox_probe --model models/weights/coldpick-all-n-416.onnx
+    python -m deploy.sandbox_probe --model models/weights/coldpick-all-n-384x640.onnx
     python -m deploy.sandbox_probe --mode mdwe --model model.onnx
 
 It prints one JSON line and exits 0 when the runtime ran under the restriction, 1 when it did not.

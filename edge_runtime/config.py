@@ -7,7 +7,7 @@ the file, the section and the key, with what was expected and what was found:
     config /etc/coldpick/coldpick.toml: [planner] attempts: expected an integer in 1..10, got 0
 
 Relative paths in a file are taken relative to that file's folder, so an installed config can name
-`coldpick-all-n-416.onnx` beside itself.
+`coldpick-all-n-384x640.onnx` beside itself.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The detector: letterbox -> ONNX Runtime -> NMS, with boxes mapped back to the caller's image pixels.
 
-    det = Detector("models/weights/coldpick-all-n-416.onnx", threads=2)
+    det = Detector("models/weights/coldpick-all-n-384x640.onnx", threads=2)
     dets, timing = det.detect(left_rect, conf_thres=0.25, iou_thres=0.45, max_det=300)
     # dets: (M, 6) float32 x1, y1, x2, y2 (left_rect px), conf, cls; timing.letterbox_ms / infer_ms / nms_ms
     det.meta.names, det.meta.imgsz_hw, det.nms_stats.truncated

@@ -18,7 +18,7 @@ def shipped_model_path(name: str = DEFAULT_MODEL_NAME) -> Path:
 
 
 def default_model_path() -> Path:
-    """The shipped default model (models/weights/coldpick-all-n-416.onnx), or a ModelFileError saying how to get one."""
+    """The shipped default model (models/weights/coldpick-all-n-384x640.onnx), or a ModelFileError saying how to get one."""
     path = shipped_model_path()
     if not path.is_file():
         raise ModelFileError(

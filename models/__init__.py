@@ -8,7 +8,7 @@ models.yolo (build_model), models.checkpoint, models.profile, models.yolov5_pick
 from importlib.resources import files
 from importlib.resources.abc import Traversable
 
-DEFAULT_MODEL_NAME = "coldpick-all-n-416.onnx"
+DEFAULT_MODEL_NAME = "coldpick-all-n-384x640.onnx"
 
 
 def weights_dir() -> Traversable:

@@ -14,7 +14,7 @@ examples:
   coldpick train --data scd/data.yaml --variant base --scale s --device auto --batch 32 --out runs/scd
   coldpick train --resume runs/sim-all-n/weights/last.pt                    continue an interrupted run
   coldpick train --data sim --epochs 30 --stop-after 10 --out runs/x        a third now, --resume for the rest
-  coldpick train --data scd/data.yaml --weights models/weights/coldpick-all-n-416.pt --epochs 20 --out runs/ft
+  coldpick train --data scd/data.yaml --weights models/weights/coldpick-all-n-384x640.pt --epochs 20 --out runs/ft
                                                                             fine-tune the shipped model
   coldpick train --data sim --optimizer adamw --lr0 0.0015 --train-hw 256 416 --sim-train 3000 --epochs 12
 """

@@ -16,7 +16,7 @@ scored as before; --no-ignore scores a sim dataset that way too. The JSON says w
 with ignore regions, `plain` holds the same predictions scored without them, as --no-ignore would.
 
 examples:
-  coldpick eval --model models/weights/coldpick-all-n-416.onnx --data sim --sim-val 300
+  coldpick eval --model models/weights/coldpick-all-n-384x640.onnx --data sim --sim-val 300
   coldpick eval --model runs/sim-all-n/weights/best.pt --data scd/data.yaml --json
   coldpick eval --model x.onnx --data sim --threads 2 --out runs/eval     also writes runs/eval/pr_curve_x.png
   coldpick eval --model x.onnx --data cache/sim/val-s1000-n300/data.yaml --no-ignore --json
