@@ -25,6 +25,18 @@ def process_age_s() -> float:
     return time.clock_gettime(time.CLOCK_BOOTTIME) - start_ticks / os.sysconf("SC_CLK_TCK")
 
 
+def peak_rss_mb() -> float:
+    """This process's peak RSS (VmHWM), MB.
+
+    Not getrusage's ru_maxrss: Linux carries that across fork and exec, so a child of a big bench process
+    would report the parent's peak (1342 MB where the loop itself peaks at about 250 MB).
+    """
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return round(int(line.split()[1]) / 1024, 1)
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+
+
 def main() -> None:
     age_at_main = process_age_s()
     t0 = time.monotonic()
@@ -61,7 +73,7 @@ def main() -> None:
             "first_frame": round(first.e2e_ms[0] / 1e3, 3),
         },
         "frames": more.frames,
-        "rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "rss_mb": peak_rss_mb(),
     }))
 
 

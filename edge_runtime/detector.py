@@ -225,8 +225,8 @@ class Detector:
         self.threads = threads
         self.nms_stats = NmsStats()
         self._blob = np.zeros((1, 3, *self.meta.imgsz_hw), dtype=np.float32)
-        log.info("detector %s: %s-%s %s, input %dx%d, %d classes, %d threads%s", self.path.name, self.meta.variant,
-                 self.meta.scale, self.meta.precision, self.meta.imgsz_hw[1], self.meta.imgsz_hw[0], self.meta.nc,
+        log.info("detector %s: %s-%s %s, input %dx%d (HxW), %d classes, %d threads%s", self.path.name,
+                 self.meta.variant, self.meta.scale, self.meta.precision, *self.meta.imgsz_hw, self.meta.nc,
                  threads, " (bare yolov5 metadata)" if self.meta.bare else "")
 
     def infer(self, blob: np.ndarray) -> np.ndarray:

@@ -131,8 +131,8 @@ def _export(ck, weights, out, imgsz_hw, stride, opset, dynamic, bare, int8, cali
     reference = ck.model.eval()
     fused = copy.deepcopy(reference)
     folded = fuse_batchnorm(fused)
-    log.info("export %s-%s (%s checkpoint %s), %d BatchNorms folded, input %dx%d, opset %d%s",
-             ck.config.variant, ck.config.scale, ck.source, Path(weights).name, folded, imgsz_hw[1], imgsz_hw[0],
+    log.info("export %s-%s (%s checkpoint %s), %d BatchNorms folded, input %dx%d (HxW), opset %d%s",
+             ck.config.variant, ck.config.scale, ck.source, Path(weights).name, folded, imgsz_hw[0], imgsz_hw[1],
              opset, ", dynamic" if dynamic else "")
     with atomic_output(out) as tmp:
         _trace_to_onnx(fused, tmp, imgsz_hw, opset, dynamic)

@@ -127,3 +127,16 @@ def test_parse_size():
     assert parse_size("416") == (416, 416) and parse_size("384x640") == (384, 640)
     with pytest.raises(Exception, match="HxW"):
         parse_size("big")
+
+
+def test_first_command_rss_is_the_childs_own_not_its_big_parents(cache, tmp_path):
+    """Linux carries ru_maxrss across fork+exec; the child must report its own peak (VmHWM)."""
+    frames = tmp_path / "frames.npy"
+    np.save(frames, np.full((2, 720, 2560, 3), 90, np.uint8))
+    ballast = np.ones((600, 1024, 1024), np.uint8)  # this process now holds 600 MB
+    cmd = [sys.executable, "-m", "bench.first_command", "--model", str(cache / "base-n-128x128-fp32.onnx"),
+           "--frames-file", str(frames), "--frames", "2"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert ballast.sum() > 0 and 50 < out["rss_mb"] < 500
