@@ -96,7 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1000, help="first scene seed (default 1000)")
     p.add_argument("--distance", default="1.0,2.5", metavar="NEAR,FAR", help="stack distance range, m")
     p.add_argument("--conditions", default="cold", help="sim conditions preset: ideal, clear, cold, harsh")
-    p.add_argument("--methods", default="box,sgbm", help="locate methods to compare (box, sgbm)")
+    p.add_argument("--methods", default="box,sgbm",
+                   help="locate methods to compare: box, sgbm (narrowed to the front face), box-wide, sgbm-wide "
+                        "(not narrowed), box-coarse (the loop's cheap pass for every box)")
     p.add_argument("--boxes", default="truth,face",
                    help="box sources: truth (sim visible boxes), face (true front-face outlines), model")
     p.add_argument("--model", default="", help="ONNX model for --boxes model")

@@ -336,7 +336,6 @@ class EdgeLoop:
         seen = self.perceive(frame)
         if self.bridge is not None:
             self.bridge.dispatch(self.control.handle)  # operator commands, through the same checked moves
-        auto = self.control is None or self.control.auto_enabled
         t_plan = time.monotonic()
         tool = self._tool_world_m()
         if tool is None:  # the MCU did not answer: no pick from this frame
@@ -346,6 +345,9 @@ class EdgeLoop:
             c.covered_dets += int((seen.ok & ~own).sum())
             choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok & own, tool, self.config.planner,
                                    self.config.workspace, self.skipped_world_m, refine=seen.refine)
+        # Read after the choice, not before it: the target's refine takes tens of ms, and an operator who
+        # switches the system off meanwhile (console thread) must not see this frame start a pick.
+        auto = self.control is None or self.control.auto_enabled
         if not auto:
             choice.target = None
         now = time.monotonic()
