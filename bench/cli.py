@@ -18,6 +18,7 @@ examples:
   coldpick bench --frames 300 --json                      the loop only; last line is the headline JSON
   coldpick bench --build-variants --variants all --scales n --imgsz 416 640      build then time a subset
   coldpick bench --build-variants --weights models/weights/coldpick-all-n-384x640.pt \\
+                 --shapes 384x640 640x640 416x416 --variant-runs 25 \\
                  --report docs/benchmarks --markdown docs/benchmarks.md     everything: regenerates the docs
   coldpick bench --render docs/benchmarks/bench.json --markdown docs/benchmarks.md   page from saved numbers
 """

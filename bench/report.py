@@ -24,7 +24,7 @@ from bench.pipeline import STAGES
 PAPER_RTX3060_MS = 31.6
 PAPER_RTX3060_ALL_MS = 31.0
 REGENERATE = ("coldpick bench --build-variants --weights models/weights/coldpick-all-n-384x640.pt "
-              "--report docs/benchmarks --markdown docs/benchmarks.md")
+              "--shapes 384x640 640x640 416x416 --variant-runs 25 --report docs/benchmarks --markdown docs/benchmarks.md")
 
 
 def write_report(result: dict[str, Any], out_dir: Path, markdown: Path | None = None) -> list[Path]:

@@ -133,7 +133,9 @@ def build_one(cache_dir: Path, variant: str, scale: str, imgsz_hw: tuple[int, in
         name = f"{Path(weights).stem}-{sha}-{imgsz_hw[0]}x{imgsz_hw[1]}-{precision}.onnx"
     entries = read_manifest(cache_dir)
     if not force and name in entries and (cache_dir / name).is_file():
-        return BuiltModel(**{**entries[name], "imgsz_hw": tuple(entries[name]["imgsz_hw"])})
+        # a shape entry also carries its mAP (build_shapes adds it): keep only the BuiltModel fields
+        fields = {k: v for k, v in entries[name].items() if k in BuiltModel.__dataclass_fields__}
+        return BuiltModel(**{**fields, "imgsz_hw": tuple(fields["imgsz_hw"])})
     t0 = time.monotonic()
     base_variant, _, probe = variant.partition("@")
     with _ghost_cheap_kernel(blocks, PROBES[probe] if probe else None):

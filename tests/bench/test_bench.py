@@ -140,3 +140,20 @@ def test_first_command_rss_is_the_childs_own_not_its_big_parents(cache, tmp_path
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert ballast.sum() > 0 and 50 < out["rss_mb"] < 500
+
+
+def test_a_cached_shape_entry_with_its_map_is_reused_not_refused(cache, tmp_path):
+    """build_shapes adds map50/eval to a manifest entry; the next build_one must read past them."""
+    import shutil
+
+    from bench.variants import _add_entry, build_one, read_manifest
+
+    mine = tmp_path / "cache"
+    shutil.copytree(cache, mine)
+    name = "base-n-128x128-fp32.onnx"
+    entry = read_manifest(mine)[name]
+    _add_entry(mine, name, {**entry, "map50": 0.5, "map50_95": 0.25, "eval": "sim val seed 1000, 3 images"})
+    mtime = (mine / name).stat().st_mtime_ns
+    built = build_one(mine, "base", "n", (128, 128), "fp32")
+    assert built.name == name and built.imgsz_hw == (128, 128)
+    assert (mine / name).stat().st_mtime_ns == mtime  # reused, not exported again
