@@ -18,7 +18,7 @@ import argparse
 import os
 import signal
 import sys
-import time
+import threading
 
 from firmware_protocol.emulator import Emulator, EmulatorOptions, LineFaults, axis_index
 from firmware_protocol.errors import ProtocolError
@@ -84,16 +84,15 @@ def build_options(args: argparse.Namespace) -> EmulatorOptions:
                            seed=args.seed)
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def main(args: argparse.Namespace) -> int:
     """Serve the emulator until Ctrl-C (SIGINT) or SIGTERM."""
     # Install the handlers explicitly: a process started in the background by a non-interactive shell
     # (CI, a test runner under nohup) inherits SIGINT ignored, and Python then never raises KeyboardInterrupt.
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    # The handlers only set a flag: a KeyboardInterrupt raised wherever the signal lands (say, between
+    # printing the tty and entering the wait) escaped as exit status 130.
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
     emulator = Emulator(build_options(args))
     if args.stall_axis:
         emulator.stall_axis(axis_index(args.stall_axis))
@@ -108,10 +107,8 @@ def main(args: argparse.Namespace) -> int:
             os.symlink(emulator.tty_path, args.link)
         print(emulator.tty_path, flush=True)
         try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
+            while not stop.wait(0.5):
+                pass
         finally:
             if args.link and os.path.islink(args.link):
                 os.unlink(args.link)
