@@ -374,7 +374,7 @@ class EdgeLoop:
                      " ".join(f"{k} {v:.1f}" for k, v in seen.stage_ms.items()))
         self._publish(frame, seen, choice.target, age_ms)
         self._tick(first_frame=True)
-        if not auto:
+        if not (auto and (self.control is None or self.control.auto_enabled)):  # again: publishing took ms
             return None
         if choice.target is None:
             c.empty_frames += 1
