@@ -591,6 +591,7 @@ class EdgeLoop:
     def attach_console(self, bridge: Any, control: Any) -> None:
         """Publish every frame to the console bridge and take operator commands through `control`."""
         self.bridge, self.control = bridge, control
+        self.picker.auto_ok = lambda: control.auto_enabled
 
     def _publish(self, frame: StereoFrame, seen: Seen, target: Target | None, e2e_ms: float) -> None:
         if self.bridge is None:

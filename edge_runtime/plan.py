@@ -220,6 +220,9 @@ class Picker:
         self.tick = tick or (lambda: None)  # called while waiting, so a watchdog sees progress
         self.holding = False
         self.last_status: Any = None  # the MCU status tool_world_m read; the console shows it
+        # May the automatic sequence go on? The console's system switch and mode (EdgeLoop.attach_console).
+        # Its STOP only ends the motion in flight; between motions (waiting for vacuum) the pick checks this.
+        self.auto_ok: Any = lambda: True
 
     def tool_world_m(self) -> np.ndarray:
         """Where the tool is now (3,) world metres, from the MCU's status."""
@@ -254,6 +257,8 @@ class Picker:
         tool = np.asarray(status.position_um, dtype=np.float64) / 1e6
 
         def step(name: str, fn: Any, *args: Any) -> Any:
+            if not self.auto_ok():
+                raise MotionFailed(0, f"not started: automatic motion switched off before {name}", None)
             ts = time.monotonic()
             result = fn(*args)
             steps[name] = steps.get(name, 0.0) + time.monotonic() - ts
