@@ -4,7 +4,9 @@ The parts are the loop's own, built the way `coldpick run` builds them (run_cli.
 Detector with its warm-up, the Rectifier and Locator from the calibration file; the host link to the
 firmware emulator over a real pty). Per frame, after the planner has chosen a carton, the link stage sends
 the pick's first command (MOVE_TO the travel point above it; GET_STATUS when nothing is pickable) and waits
-for its ACK. End-to-end is from asking the capture for a frame to that ACK. The emulator runs its mechanics
+for its ACK. End-to-end is from asking the capture for a frame to that ACK. The choice is on the coarse faces;
+the target's refine (the full fit and the front-face narrowing) runs after the ACK, while the move travels,
+as the loop runs it: its own span, "refine", outside end-to-end. The emulator runs its mechanics
 1000x fast, and the wait for the motion to finish is outside every timed span, so the next frame's command
 is never refused as BUSY.
 
@@ -30,14 +32,15 @@ import numpy as np
 
 from edge_runtime.capture import Capture, StereoFrame
 from edge_runtime.config import Config, load_config
-from edge_runtime.loop import Perception
-from edge_runtime.plan import Picker, choose_target, to_um
+from edge_runtime.loop import Perception, plan_frame
+from edge_runtime.plan import Picker, to_um
 from firmware_protocol.errors import CommandFailed
 
 STAGES = ("capture", "rectify", "letterbox", "infer", "nms", "locate", "plan", "link")
 # CPU time of the whole process (every thread) per span: robust to other processes loading the machine.
 # Perception times letterbox, infer, nms and the coarse locate itself, so on CPU they are one span,
-# "detect+coarse"; "refine" is the planner's refine of the carton it picks (the rest of "locate").
+# "detect+coarse"; "refine" is the planner's refine of the carton it picks, which the loop runs while the
+# pick's first move travels: after the end-to-end span, and not in it.
 CPU_SPANS = ("capture", "rectify", "detect+coarse", "refine", "plan", "link", "e2e")
 EMULATOR_TIME_SCALE = 1000.0
 MOTION_WAIT_S = 5.0
@@ -96,6 +99,8 @@ class Run:
     detections: int = 0
     located: int = 0  # detections with a (coarse or refined) face
     refined: int = 0  # detections the planner had refined (the target, and any the refine rejected first)
+    retargets: int = 0  # frames whose refine picked another carton than the coarse choice (or none)
+    refine_ms: list[float] = field(default_factory=list)  # per frame with a target, outside e2e
     moves: int = 0
     refused: int = 0  # commands the MCU refused (counted, never hidden)
     overlap: bool = False
@@ -115,6 +120,8 @@ class Run:
         self.detections += other.detections
         self.located += other.located
         self.refined += other.refined
+        self.retargets += other.retargets
+        self.refine_ms += other.refine_ms
         self.moves += other.moves
         self.refused += other.refused
 
@@ -135,64 +142,62 @@ def _capture(capture: Capture, stages: Stages) -> tuple[StereoFrame, np.ndarray,
 
 
 def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dict, run: Run) -> float | None:
-    """detect -> locate -> plan -> link for one rectified pair; returns the motion seq to wait for.
+    """detect -> coarse locate -> plan -> first command for one rectified pair; returns the motion seq.
 
-    As the loop does it (Perception.on_rectified, then choose_target with the frame's refine callback):
-    a coarse location for every detection, the full refine only for the carton the planner picks. The
-    refine runs inside the planner's choice; its time is counted in "locate", not in "plan".
+    As the loop does it (Perception.on_rectified, loop.plan_frame on the coarse faces, the pick's first
+    move from Picker.first_move, sent on the status the plan read), up to that command's ACK: the frame's
+    end-to-end span. Then, outside it, the refine the loop runs while that move travels (plan_frame with
+    the frame's refine callback), timed as its own span.
     """
     p = stages.perception
+    picker = stages.picker
     cpu = ms["cpu"]
     c_detect = time.process_time()
     seen = p.on_rectified(left_rect, right_rect, {})
-    c_plan = time.process_time()
-    cpu_refine = 0.0
-    refine = seen.refine
-    if refine is not None:
-        def refine_timed(i: int):
-            nonlocal cpu_refine
-            c = time.process_time()
-            try:
-                return refine(i)
-            finally:
-                cpu_refine += time.process_time() - c
-    else:
-        refine_timed = None
-    t1 = time.monotonic()
-    tool = stages.picker.tool_world_m()
-    choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok, tool, stages.config.planner,
-                           stages.config.workspace, refine=refine_timed)
+    c_plan, t1 = time.process_time(), time.monotonic()
+    tool = picker.tool_world_m()
+    choice = plan_frame(seen, tool, stages.config)
     c2, t2 = time.process_time(), time.monotonic()
     seq = None
     try:
         if choice.target is not None:
-            face = choice.target.face_world_m
-            seq = stages.link.move_to(*to_um((face[0], choice.target.travel_y_m, face[2])),
-                                      int(round(stages.config.planner.travel_speed_m_s * 1e6)))
+            picker.ready_status(picker.last_status)
+            first, _what = picker.first_move(choice.target, tool)
+            seq = stages.link.move_to(*to_um(first), int(round(stages.config.planner.travel_speed_m_s * 1e6)))
             run.moves += 1
         else:
             stages.link.get_status()
     except CommandFailed:
         run.refused += 1
     c3, t3 = time.process_time(), time.monotonic()
-    sm = seen.stage_ms  # letterbox, infer, nms, locate (coarse + the refine), from the loop's own timing
+    ms["t_end"] = t3
+    refine_ms = cpu_refine = 0.0
+    if choice.target is not None and seen.refine is not None:
+        refined = plan_frame(seen, tool, stages.config, refine=seen.refine)  # while the first move travels
+        cpu_refine = time.process_time() - c3
+        refine_ms = (time.monotonic() - t3) * 1e3
+        run.refined += refined.refined
+        run.retargets += int(refined.target is None or refined.target.index != choice.target.index)
+    sm = seen.stage_ms  # letterbox, infer, nms, locate (the coarse pass), from the loop's own timing
     ms.update(letterbox=sm["letterbox"], infer=sm["infer"], nms=sm["nms"], locate=sm["locate"],
-              plan=(t2 - t1) * 1e3 - seen.refine_ms, link=(t3 - t2) * 1e3)
+              plan=(t2 - t1) * 1e3, link=(t3 - t2) * 1e3, refine=refine_ms)
     cpu.update({"detect+coarse": (c_plan - c_detect) * 1e3, "refine": cpu_refine * 1e3,
-                "plan": (c2 - c_plan - cpu_refine) * 1e3, "link": (c3 - c2) * 1e3, "e2e": (c3 - cpu["t0"]) * 1e3})
+                "plan": (c2 - c_plan) * 1e3, "link": (c3 - c2) * 1e3, "e2e": (c3 - cpu["t0"]) * 1e3})
     run.detections += len(seen.dets)
     run.located += int(np.asarray(seen.ok).sum())
-    run.refined += choice.refined
     return seq
 
 
 def _record(run: Run, ms: dict, t_start: float) -> None:
-    run.e2e_ms.append((time.monotonic() - t_start) * 1e3)
+    run.e2e_ms.append((ms["t_end"] - t_start) * 1e3)
     for name in STAGES:
         run.stage_ms[name].append(ms[name])
+    if ms["refine"] > 0:
+        run.refine_ms.append(ms["refine"])
     if not run.overlap:  # with a second thread, process CPU time mixes two frames
         for name in CPU_SPANS:
-            run.cpu_ms[name].append(ms["cpu"][name])
+            if name != "refine" or ms["refine"] > 0:
+                run.cpu_ms[name].append(ms["cpu"][name])
 
 
 def _wait_motion(stages: Stages, seq: int | None) -> float:

@@ -193,12 +193,16 @@ def _stage_section(r: dict[str, Any], rel: Path, figures: list[Path]) -> str:
                    f"{s['p50'] / e2e * 100:.1f}% |")
     s = loop["e2e_ms"]
     out.append(f"| **end-to-end** | **{_f(s['p50'], 2)}** | {_f(s['p95'], 2)} | {_f(s['p99'], 2)} | |")
+    rf = loop.get("refine_ms") or {}
+    if rf.get("n"):
+        out.append(f"| refine, during the first move (not in end-to-end) | {_f(rf['p50'], 2)} | {_f(rf['p95'], 2)} | "
+                   f"{_f(rf['p99'], 2)} | |")
     cpu = loop.get("cpu_ms") or {}
     if cpu:
         bare = r["peers"]["bare_ort"].get("cpu_ms", {})
         out += ["", "CPU time of the process (all its threads) per frame: what each span costs in work, whatever "
                 "else runs on the machine. detect+coarse = letterbox + infer + nms + the coarse locate of every box; "
-                "refine = the full locate of the carton the planner picks.", "",
+                "refine = the full locate of the carton the planner picks, while the pick's first move travels.", "",
                 "| span | CPU ms p50 | p95 |", "|---|---|---|"]
         out += [f"| {k} | {_f(v.get('p50'), 2)} | {_f(v.get('p95'), 2)} |" for k, v in cpu.items()]
         if bare:
@@ -219,9 +223,18 @@ def _overhead_section(r: dict[str, Any]) -> str:
            ", ".join(f"{name} {ms:.2f} ms" for ms, name in others) + "."]
     loc = loop["stage_ms"]["locate"]["p50"]
     if loop["detections_per_frame"]:
-        text.append(f"Locate finds a coarse face for each of {loop['detections_per_frame']:.1f} detections a "
-                   f"frame and refines {loop.get('refined_per_frame', 0):.2f} a frame (the carton the planner "
-                   f"picks, and any the refine rejected first): {loc:.2f} ms p50 for all of it.")
+        text.append(f"Locate finds a coarse face for each of {loop['detections_per_frame']:.1f} detections a frame "
+                    f"({loc:.2f} ms p50); the planner chooses on those.")
+    rf = loop.get("refine_ms") or {}
+    if rf.get("n"):
+        text.append(f"The chosen carton's refine (the sub-pixel fit and the front-face narrowing, "
+                    f"{loop.get('refined_per_frame', 0):.2f} cartons a frame, {rf['p50']:.1f} ms p50, {rf['p99']:.1f} "
+                    f"ms p99) runs once the pick's first move is acknowledged, while the gantry travels to the "
+                    f"carton, so it is not in the end-to-end span (at the configured "
+                    f"{loop['travel_speed_m_s']:g} m/s, even a 10 cm move takes at least "
+                    f"{100 / loop['travel_speed_m_s']:.0f} ms). In "
+                    f"{loop.get('retargets', 0)} of {loop['moves']} frames the refine chose another carton (or none) "
+                    f"than the coarse faces did: the loop then re-aims at the travel plane.")
     return "## What the loop costs beyond inference\n\n" + " ".join(text) + "\n"
 
 

@@ -147,6 +147,8 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
         "detections_per_frame": round(run.detections / max(1, run.frames), 2),
         "located_per_frame": round(run.located / max(1, run.frames), 2),
         "refined_per_frame": round(run.refined / max(1, run.frames), 2),
+        "refine_ms": stats(run.refine_ms), "retargets": run.retargets,
+        "travel_speed_m_s": stages.config.planner.travel_speed_m_s,
         "moves": run.moves, "refused": run.refused, "open_s": {k: round(v, 3) for k, v in stages.open_s.items()},
     }
 

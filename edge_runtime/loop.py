@@ -31,7 +31,8 @@ from edge_runtime.capture import Capture, FrameTimeout, SourceEnded, StereoFrame
 from edge_runtime.config import Config
 from edge_runtime.errors import ColdpickError
 from edge_runtime.plan import (
-    Choice, EnvelopeError, McuNotReady, PickOutcome, Picker, StopRequested, Target, choose_target, covered_by_better,
+    Choice, EnvelopeError, McuNotReady, NoTarget, PickOutcome, Picker, StopRequested, Target, choose_target,
+    column_blocked, covered_by_better,
 )
 from firmware_protocol.errors import CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed
 
@@ -66,7 +67,7 @@ class Seen:
     refined: np.ndarray | None = None  # (M,) bool: the accurate (refined) face centre; None: all are
     reason: tuple[str, ...] = ()  # (M,) edge_runtime.locate.REASONS
     refine: Callable[[int], tuple[np.ndarray, float, bool]] | None = None
-    refine_ms: float = 0.0  # time spent in refine calls (inside the planner's choice), wall ms
+    refine_ms: float = 0.0  # time spent in refine calls (during the first move of the pick), wall ms
 
 
 class Perception:
@@ -119,10 +120,25 @@ class Perception:
         seen.xyz_world_m[i], seen.confidence[i], seen.ok[i] = one.xyz_world_m[0], one.confidence[0], one.ok[0]
         seen.refined[i] = True
         seen.reason = seen.reason[:i] + (one.reason[0],) + seen.reason[i + 1:]
-        ms = (time.monotonic() - t) * 1e3
-        seen.refine_ms += ms
-        seen.stage_ms["locate"] = seen.stage_ms.get("locate", 0.0) + ms
+        seen.refine_ms += (time.monotonic() - t) * 1e3  # the loop reports it as "refine", not in "locate"
         return seen.xyz_world_m[i].copy(), float(seen.confidence[i]), bool(seen.ok[i])
+
+
+def plan_frame(seen: Seen, tool_world_m: np.ndarray, config: Config, skipped_world_m: list[np.ndarray] = (),
+               refine: Callable[[int], tuple[np.ndarray, float, bool]] | None = None) -> Choice:
+    """The planner's choice on one frame, as the loop makes it (and `coldpick bench` times it).
+
+    Boxes lying mostly inside more confident ones (on a seam between two cartons) are left out; every other
+    box, located or not, stands for a carton still on the stack, so nothing below it in its column is picked.
+    Without `refine` the choice is on the frame's coarse faces (the first move goes out on it); with
+    seen.refine, the chosen carton is refined and the choice made again (plan.choose_target).
+    """
+    planner = config.planner
+    own = covered_by_better(seen.dets) <= planner.max_covered_frac
+    choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok & own, tool_world_m, planner, config.workspace,
+                           list(skipped_world_m), refine=refine, blocked=column_blocked(seen.dets, own))
+    choice.covered = int((seen.ok & ~own).sum())
+    return choice
 
 
 def _timing(timing: Any, name: str) -> float:
@@ -159,6 +175,9 @@ class Counters:
     failed_locates: int = 0
     low_confidence: int = 0
     covered_dets: int = 0  # located boxes lying mostly inside more confident ones (straddling two cartons)
+    blocked_cartons: int = 0  # sure cartons not picked: another detection is above them in their column
+    retargets: int = 0  # picks whose refine (during the first move) chose another carton than the coarse face
+    refine_aborts: int = 0  # picks ended at the travel plane: the refine rejected every carton
     outside_envelope: int = 0
     empty_frames: int = 0
     picks_ok: int = 0
@@ -341,17 +360,11 @@ class EdgeLoop:
         if tool is None:  # the MCU did not answer: no pick from this frame
             choice = Choice(target=None, candidates=len(seen.dets))
         else:
-            own = covered_by_better(seen.dets) <= self.config.planner.max_covered_frac  # not a box on a seam
-            c.covered_dets += int((seen.ok & ~own).sum())
-            choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok & own, tool, self.config.planner,
-                                   self.config.workspace, self.skipped_world_m, refine=seen.refine)
-        # Read after the choice, not before it: the target's refine takes tens of ms, and an operator who
-        # switches the system off meanwhile (console thread) must not see this frame start a pick.
-        auto = self.control is None or self.control.auto_enabled
-        if not auto:
+            choice = plan_frame(seen, tool, self.config, self.skipped_world_m)  # on the coarse faces
+        if not self._auto_on():
             choice.target = None
         now = time.monotonic()
-        seen.stage_ms["plan"] = (now - t_plan) * 1e3 - seen.refine_ms  # the target's refine is in "locate"
+        seen.stage_ms["plan"] = (now - t_plan) * 1e3
         seen.stage_ms["capture"] = capture_ms
         age_ms = (now - frame.t_capture) * 1e3
         c.frames += 1
@@ -359,28 +372,41 @@ class EdgeLoop:
         if seen.truncated:
             c.nms_truncated_frames += 1
             log.warning("frame %d: NMS cut detections at max_det=%d", frame.seq, self.config.model.max_det)
-        c.failed_locates += int((~seen.ok).sum())
+        c.covered_dets += choice.covered
+        c.blocked_cartons += choice.blocked
         c.low_confidence += choice.low_confidence
         c.outside_envelope += choice.outside_envelope
         for name, ms in seen.stage_ms.items():
             r.stage_ms.setdefault(name, []).append(ms)
         r.e2e_ms.append(age_ms)
-        ids, faces = truth_faces(frame.truth)
-        names, err_mm = match_truth(seen.xyz_world_m, ids, faces)
-        accurate = seen.ok if seen.refined is None else seen.ok & seen.refined  # coarse faces are not scored
-        r.loc_error_mm.extend(float(e) for e, ok in zip(err_mm, accurate) if ok and np.isfinite(e))
         if self.config.logging.per_frame:
             log.info("frame %d: %d dets, age %.0f ms, %s", frame.seq, len(seen.dets), age_ms,
                      " ".join(f"{k} {v:.1f}" for k, v in seen.stage_ms.items()))
         self._publish(frame, seen, choice.target, age_ms)
         self._tick(first_frame=True)
-        if not (auto and (self.control is None or self.control.auto_enabled)):  # again: publishing took ms
-            return None
-        if choice.target is None:
-            c.empty_frames += 1
-            return None
-        c.empty_frames = 0
-        return self._pick(choice.target, names[choice.target.index], age_ms, frame.truth is not None, ids, faces)
+        record = None
+        if choice.target is None or not self._auto_on():  # again: publishing took ms
+            c.empty_frames += choice.target is None
+        else:
+            record = self._pick(choice.target, seen, tool, age_ms, frame.truth)
+        self._score(seen, frame.truth)
+        return record
+
+    def _auto_on(self) -> bool:
+        """The operator's system switch and mode allow automatic picking (always, without a console)."""
+        return self.control is None or self.control.auto_enabled
+
+    def _score(self, seen: Seen, truth: Any) -> None:
+        """The frame's located faces against the sim's truth (refined ones only), its failed locates, and
+        the refine's time (during the first move of the pick, so not in the frame's end-to-end latency)."""
+        r = self.report
+        if seen.refine_ms > 0:
+            r.stage_ms.setdefault("refine", []).append(seen.refine_ms)
+        r.counters.failed_locates += int((~seen.ok).sum())
+        ids, faces = truth_faces(truth)
+        _names, err_mm = match_truth(seen.xyz_world_m, ids, faces)
+        accurate = seen.ok if seen.refined is None else seen.ok & seen.refined  # coarse faces are not scored
+        r.loc_error_mm.extend(float(e) for e, ok in zip(err_mm, accurate) if ok and np.isfinite(e))
 
     def _fresh_frame(self) -> StereoFrame:
         """The newest frame taken after the last pick ended: one from during the pick shows the old stack."""
@@ -392,15 +418,28 @@ class EdgeLoop:
             self.report.counters.frames_before_settle += 1
             log.debug("frame %d was captured before the last pick ended; taking a newer one", frame.seq)
 
-    def _pick(self, target: Target, aimed_at: str | None, age_ms: float, truth_known: bool, ids: list[str],
-              faces_world_m: np.ndarray) -> PickRecord | None:
+    def _pick(self, target: Target, seen: Seen, tool: np.ndarray, age_ms: float, truth: Any) -> PickRecord | None:
+        """Pick the (coarse) target; the refine runs while the first move does and may choose another carton."""
         c, r = self.report.counters, self.report
         t0 = time.monotonic()
         gripped_before = len(self.gripped)
+        retarget = None
+        if seen.refine is not None:
+            def retarget() -> Target | None:
+                refined = plan_frame(seen, tool, self.config, self.skipped_world_m, refine=seen.refine)
+                if refined.target is not None and refined.target.index != target.index:
+                    c.retargets += 1
+                return refined.target
         try:
-            outcome = self.picker.pick(target)
+            outcome = self.picker.pick(target, retarget=retarget, status=self.picker.last_status)
         except McuNotReady as exc:
             self._make_ready(exc.status)  # no pick was started: nothing to count but the fault
+            return None
+        except NoTarget as exc:
+            c.refine_aborts += 1
+            c.empty_frames += 1
+            log.warning("no pick from this frame: %s", exc)
+            self._settled_at = time.monotonic()
             return None
         except McuResetDetected as exc:
             outcome = self._after_reset(exc, t0)
@@ -413,6 +452,10 @@ class EdgeLoop:
             log.error("link fault during pick: %s", exc)
             outcome = PickOutcome(False, f"link: {exc}", 0, time.monotonic() - t0)
             self._recover_after_failure()
+        target = outcome.target or target
+        ids, faces_world_m = truth_faces(truth)
+        truth_known = truth is not None
+        aimed_at = match_truth(target.face_world_m[None], ids, faces_world_m)[0][0]
         self._settled_at = time.monotonic()
         if outcome.ok:
             c.picks_ok += 1

@@ -4,12 +4,19 @@ Choice (a pure function of the located cartons): boxes that lie mostly inside mo
 (`covered_by_better`: one straddling two cartons) are left out by the loop; cartons whose stereo match is less confident than
 `planner.min_confidence` are never picked; of the rest, the top row goes first (face centres within
 `row_tolerance_m` of the highest), and within it the carton nearest the tool. A carton whose standoff or
-face point lies outside the workspace envelope, or that was skipped earlier, is passed over. The loop
+face point lies outside the workspace envelope, or that was skipped earlier, is passed over. Given the
+detection boxes, a carton with any other detection above it in its column (an unlocated, low-confidence,
+skipped or unreachable carton still on the stack) is never picked: it would be pulled from under that one
+(`column_blocked`). The loop
 gives coarse face centres and a `refine` callback: the carton chosen is refined (the locate stage's full
 sub-pixel fit and front-face narrowing) and the choice made again, so only the target pays for it.
 
 The sequence (every point is checked against the envelope before its move is sent, in `Picker.move`):
 
+    0. the first move (back to the travel plane, or along it to the point above the carton) goes out on the
+       coarse face; while the gantry travels, `retarget` refines the choice (the locate stage's full fit), so
+       the refine is off the frame-to-first-command path. A refine that moves the face re-aims the tool at
+       the travel plane; one that rejects every carton ends the pick there (`NoTarget`), nothing gripped
     1. move above: to the standoff, `standoff_m` in front of the face (via the travel plane in front of the stack)
     2. approach along +Y to the face (+ `press_m`), slowly
     3. suction on
@@ -37,6 +44,7 @@ from firmware_protocol.errors import LinkTimeout, MotionFailed
 
 log = logging.getLogger("coldpick.plan")
 
+TRAVEL_TO_CARTON = "travel to the carton"
 # A detection index -> its refined face centre (3,) world m, confidence, ok (see choose_target).
 Refine = Callable[[int], tuple[np.ndarray, float, bool]]
 
@@ -47,6 +55,10 @@ class EnvelopeError(ColdpickError):
 
 class StopRequested(Exception):
     """SIGINT/SIGTERM (or the operator) asked the loop to stop; motion has been stopped."""
+
+
+class NoTarget(Exception):
+    """The refine during the first move rejected every carton: the pick ended at the travel plane."""
 
 
 class McuNotReady(Exception):
@@ -79,6 +91,8 @@ class Choice:
     low_confidence: int = 0
     outside_envelope: int = 0
     skipped_before: int = 0
+    blocked: int = 0  # pickable cartons left alone: another detection lies above them in their column
+    covered: int = 0  # located boxes left out as lying mostly inside more confident ones (the loop's plan_frame)
     refined: int = 0  # cartons refined to choose this one (with a `refine` callback)
     refine_rejected: int = 0  # of those, the ones the refine rejected (occluded, ambiguous, ...)
 
@@ -99,6 +113,27 @@ def covered_by_better(dets: np.ndarray) -> np.ndarray:
     return np.minimum(inside / np.maximum(area, 1e-9), 1.0)
 
 
+def column_blocked(boxes_px: np.ndarray, on_stack: np.ndarray | None = None, min_overlap: float = 0.25) -> np.ndarray:
+    """(M,) bool: box i has another box j above it in its column; boxes (M, >=4) xyxy_px, left image.
+
+    "Above" is j's centre higher in the image than i's top edge; "its column" is a horizontal overlap of
+    at least `min_overlap` of the narrower box. Only boxes with on_stack[j] (default all) count as being
+    above: the loop leaves out boxes straddling two cartons (covered_by_better), which stand for no carton.
+    Image rows, not world heights, so an unlocated box (no world position) blocks just the same.
+    """
+    b = np.asarray(boxes_px, dtype=np.float64)
+    m = len(b)
+    b = b.reshape(m, -1)[:, :4] if m else np.zeros((0, 4))
+    on_stack = np.ones(m, bool) if on_stack is None else np.asarray(on_stack, dtype=bool).reshape(m)
+    x0, y0, x1, y1 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    overlap = np.minimum(x1[:, None], x1[None]) - np.maximum(x0[:, None], x0[None])
+    narrower = np.minimum((x1 - x0)[:, None], (x1 - x0)[None])
+    cy = (y0 + y1) / 2
+    above = (cy[None, :] < y0[:, None]) & (overlap >= min_overlap * np.maximum(narrower, 1e-9))  # [i, j]: j above i
+    above &= on_stack[None, :] & ~np.eye(m, dtype=bool)
+    return above.any(axis=1)
+
+
 def choose_target(
     xyz_world_m: np.ndarray,
     confidence: np.ndarray,
@@ -108,8 +143,11 @@ def choose_target(
     workspace: WorkspaceConfig,
     skipped_world_m: list[np.ndarray] = (),
     refine: Refine | None = None,
+    blocked: np.ndarray | None = None,
 ) -> Choice:
     """Top row first, then nearest the tool; xyz_world_m (M, 3) face centres, confidence (M,), ok (M,).
+
+    `blocked` (M,) bool (column_blocked of the boxes): those cartons are never picked, however sure.
 
     With `refine`, the given positions are coarse (edge_runtime.locate, refine=False): the carton chosen
     is refined (`refine(i)` -> its accurate face centre (3,) world m, confidence, ok) and the choice made
@@ -118,7 +156,7 @@ def choose_target(
     most every carton is refined once. The target is always refined.
     """
     if refine is None:
-        return _choose(xyz_world_m, confidence, ok, tool_world_m, planner, workspace, skipped_world_m)
+        return _choose(xyz_world_m, confidence, ok, tool_world_m, planner, workspace, skipped_world_m, (), blocked)
     xyz = np.array(xyz_world_m, dtype=np.float64).reshape(-1, 3)
     conf = np.array(confidence, dtype=np.float64).reshape(-1)
     good = np.array(ok, dtype=bool).reshape(-1)
@@ -127,7 +165,7 @@ def choose_target(
         # A refined carton still in the top row is taken over an unrefined neighbour nearer the tool: the
         # coarse centres move when refined, and chasing the nearest would refine the whole row every frame.
         choice = _choose(xyz, conf, good, tool_world_m, planner, workspace, skipped_world_m,
-                         [i for i in done if good[i]])
+                         [i for i in done if good[i]], blocked)
         if choice.target is None or choice.target.index in done:
             break
         i = choice.target.index
@@ -139,7 +177,7 @@ def choose_target(
 
 
 def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, workspace: WorkspaceConfig,
-            skipped_world_m, prefer: list[int] = ()) -> Choice:
+            skipped_world_m, prefer: list[int] = (), blocked: np.ndarray | None = None) -> Choice:
     """choose_target on fixed positions; within the top row, the cartons in `prefer` (refined) go first."""
     xyz_world_m = np.asarray(xyz_world_m, dtype=np.float64).reshape(-1, 3)
     confidence = np.asarray(confidence, dtype=np.float64).reshape(-1)
@@ -154,6 +192,9 @@ def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, w
     travel_y_m = max(float(xyz_world_m[good, 1].min()) - planner.standoff_m, workspace.y_m[0])
     pickable = []
     for i in np.flatnonzero(sure):
+        if blocked is not None and blocked[i]:
+            choice.blocked += 1
+            continue
         face = xyz_world_m[i]
         if any(np.linalg.norm(face - s) <= planner.skip_radius_m for s in skipped_world_m):
             choice.skipped_before += 1
@@ -195,6 +236,7 @@ class PickOutcome:
     grasps: int
     cycle_s: float
     steps_s: dict[str, float] = field(default_factory=dict)
+    target: Target | None = None  # the carton the sequence went for (the refined one, with a retarget)
 
 
 def probe_offset(grasp: int) -> int:
@@ -234,8 +276,11 @@ class Picker:
         self._check_stop()
         self._wait_motion(self.link.home(), "home")
 
-    def move(self, xyz_world_m: Any, speed_m_s: float, what: str) -> None:
-        """Move the tool in a straight line; refused (never sent) when the point is outside the envelope."""
+    def move(self, xyz_world_m: Any, speed_m_s: float, what: str, during: Callable[[], None] | None = None) -> None:
+        """Move the tool in a straight line; refused (never sent) when the point is outside the envelope.
+
+        `during` runs once the move is under way (acknowledged), before waiting for it to finish.
+        """
         if not self.workspace.contains(xyz_world_m):
             ws = self.workspace
             raise EnvelopeError(
@@ -244,33 +289,79 @@ class Picker:
             )
         self._check_stop()
         x_um, y_um, z_um = to_um(xyz_world_m)
-        self._wait_motion(self.link.move_to(x_um, y_um, z_um, int(round(speed_m_s * 1e6))), what)
+        seq = self.link.move_to(x_um, y_um, z_um, int(round(speed_m_s * 1e6)))
+        if during is not None:
+            try:
+                during()
+            except BaseException:
+                self.safe_stop()  # nothing may move on unwatched
+                raise
+        self._wait_motion(seq, what)
 
-    def pick(self, target: Target) -> PickOutcome:
-        """The whole sequence for one carton: grasp (with retries), carry, release."""
+    def first_move(self, target: Target, tool_world_m: Any) -> tuple[tuple[float, float, float], str]:
+        """The sequence's first point and what it is: back to the travel plane, or along it above the carton."""
+        travel_y = target.travel_y_m
+        tool = np.asarray(tool_world_m, dtype=np.float64)
+        if tool[1] > travel_y:  # back out of the stack's way before moving sideways
+            return (float(tool[0]), travel_y, float(tool[2])), "back off to travel plane"
+        return self.above(target), TRAVEL_TO_CARTON
+
+    @staticmethod
+    def above(target: Target) -> tuple[float, float, float]:
+        """The point on the travel plane in front of the carton's face."""
+        return float(target.face_world_m[0]), float(target.travel_y_m), float(target.face_world_m[2])
+
+    def ready_status(self, status: Any = None) -> Any:
+        """The MCU's status (read now unless given), or McuNotReady when a pick must not start from it."""
+        status = self.last_status = status if status is not None else self.link.get_status()
+        if status.state in ("FAULT", "ESTOP") or not status.homed:
+            raise McuNotReady(status)  # nothing sent: the MCU would refuse every move
+        return status
+
+    def pick(self, target: Target, retarget: Callable[[], Target | None] | None = None,
+             status: Any = None) -> PickOutcome:
+        """The whole sequence for one carton: grasp (with retries), carry, release.
+
+        With `retarget` (the target is then a coarse one), it is called once while the first move runs and
+        returns the carton to pick after all (refined), or None: then NoTarget is raised once the tool has
+        reached the travel plane. `status`: the MCU status the caller read for this choice (else read now).
+        """
         t0 = time.monotonic()
         steps: dict[str, float] = {}
         p = self.planner
-        status = self.last_status = self.link.get_status()
-        if status.state in ("FAULT", "ESTOP") or not status.homed:
-            raise McuNotReady(status)  # nothing sent: the MCU would refuse every move
+        status = self.ready_status(status)
         tool = np.asarray(status.position_um, dtype=np.float64) / 1e6
 
-        def step(name: str, fn: Any, *args: Any) -> Any:
+        def step(name: str, fn: Any, *args: Any, **kw: Any) -> Any:
             if not self.auto_ok():
                 raise MotionFailed(0, f"not started: automatic motion switched off before {name}", None)
             ts = time.monotonic()
-            result = fn(*args)
+            result = fn(*args, **kw)
             steps[name] = steps.get(name, 0.0) + time.monotonic() - ts
             return result
 
-        travel_y = target.travel_y_m
+        first, what = self.first_move(target, tool)
+        went_above = what == TRAVEL_TO_CARTON
         log.info("travel to the carton at %s m (tool at %s m)", np.round(target.face_world_m, 3).tolist(),
                  np.round(tool, 3).tolist())
-        if tool[1] > travel_y:  # back out of the stack's way before moving sideways
-            step("retract", self.move, (tool[0], travel_y, tool[2]), p.travel_speed_m_s, "back off to travel plane")
-        step("move_above", self.move, (target.face_world_m[0], travel_y, target.face_world_m[2]),
-             p.travel_speed_m_s, "travel to the carton")
+        found: list[Target | None] = []
+
+        def refine_while_moving() -> None:
+            tr = time.monotonic()
+            found.append(retarget())
+            steps["refine"] = time.monotonic() - tr  # inside the first move's time, which it overlaps
+
+        step("move_above" if went_above else "retract", self.move, first, p.travel_speed_m_s, what,
+             during=refine_while_moving if retarget is not None else None)
+        if retarget is not None:
+            if found[0] is None:
+                raise NoTarget("the refine rejected every carton; the tool waits at the travel plane")
+            if found[0].index != target.index or np.linalg.norm(found[0].face_world_m - target.face_world_m) > 1e-3:
+                log.info("refined: the carton at %s m", np.round(found[0].face_world_m, 3).tolist())
+            target = found[0]
+        travel_y = target.travel_y_m
+        if not went_above or np.linalg.norm(np.subtract(first, self.above(target))) > 1e-3:
+            step("move_above", self.move, self.above(target), p.travel_speed_m_s, TRAVEL_TO_CARTON)
         if target.standoff_world_m[1] > travel_y:
             step("move_above", self.move, target.standoff_world_m, p.travel_speed_m_s, "standoff")
         grasps = 0
@@ -291,7 +382,7 @@ class Picker:
             step("suction", self.link.suction, False)
             step("retract", self.move, target.standoff_world_m, p.approach_speed_m_s, "back off after no seal")
             if grasps >= p.attempts:
-                return PickOutcome(False, "no vacuum seal", grasps, time.monotonic() - t0, steps)
+                return PickOutcome(False, "no vacuum seal", grasps, time.monotonic() - t0, steps, target)
         step("retract", self.move, target.standoff_world_m, p.approach_speed_m_s, "retract with the carton")
         step("retract", self.move, (target.face_world_m[0], travel_y, target.face_world_m[2]),
              p.travel_speed_m_s, "retract to travel plane")
@@ -300,13 +391,13 @@ class Picker:
         if not self._vacuum_now():
             self.holding = False
             self.link.suction(False)
-            return PickOutcome(False, "carton lost in transit", grasps, time.monotonic() - t0, steps)
+            return PickOutcome(False, "carton lost in transit", grasps, time.monotonic() - t0, steps, target)
         step("release", self.link.suction, False)
         released = step("release", self._wait_vacuum, False, p.vacuum_timeout_s)
         self.holding = False
         if not released:
             log.warning("vacuum did not fall within %.1f s of venting", p.vacuum_timeout_s)
-        return PickOutcome(True, "ok", grasps, time.monotonic() - t0, steps)
+        return PickOutcome(True, "ok", grasps, time.monotonic() - t0, steps, target)
 
     def put_down(self) -> None:
         """Carry a held carton to the place position and release it (after a fault was cleared)."""

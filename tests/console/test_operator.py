@@ -99,10 +99,6 @@ def test_manual_suction_and_click_on_a_carton(real_loop_console):
     assert status == 400 and "no carton" in body["error"]
 
 
-@pytest.mark.xfail(strict=False, reason="OPEN BUG (2026-12-17, issue 10 follow-up): in the full suite on a fresh clone "
-                   "the loop made 5 more motions after system off (9 != 4); passes alone. Likely cause, fixed at the "
-                   "stop but not yet seen in a full fresh-clone run: a STOP between motions (vacuum wait) left the "
-                   "pick running; Picker.auto_ok now ends it. Remove this mark once a full run passes")
 def test_system_off_stops_picking_and_refuses_motion_until_on(real_loop_console):
     env = real_loop_console
     client = env.client

@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from edge_runtime.config import load_config
-from edge_runtime.plan import EnvelopeError, McuNotReady, Picker, StopRequested, choose_target, covered_by_better
+from edge_runtime.loop import Seen, plan_frame
+from edge_runtime.plan import (
+    EnvelopeError, McuNotReady, NoTarget, Picker, StopRequested, choose_target, column_blocked, covered_by_better,
+)
 from firmware_protocol.emulator import EmulatorOptions
 from firmware_protocol.link import open_link
 
@@ -98,6 +101,49 @@ def test_skipped_cartons_stay_skipped():
     assert choice.target.index == 1 and choice.skipped_before == 1
 
 
+# Boxes (left image px) of a two-column stack, two rows: 0 above 2 (column A), 1 above 3 (column B).
+STACK_BOXES = np.array([[100, 100, 300, 250, 0.9, 0], [310, 100, 510, 250, 0.9, 0],
+                        [100, 260, 300, 410, 0.9, 0], [310, 260, 510, 410, 0.9, 0]], dtype=float)
+STACK_XYZ = np.array([[0.8, 1.5, 1.4], [1.1, 1.5, 1.4], [0.8, 1.5, 1.1], [1.1, 1.5, 1.1]])
+
+
+def test_column_blocked_marks_boxes_with_another_box_above_them_in_their_column():
+    np.testing.assert_array_equal(column_blocked(STACK_BOXES), [False, False, True, True])
+    # a box above but in the next column (overlap under a quarter of the narrower) does not block
+    side = np.array([[100, 260, 300, 410], [280, 100, 480, 250]], dtype=float)
+    np.testing.assert_array_equal(column_blocked(side), [False, False])
+    # boxes not on the stack (straddling two cartons) block nothing
+    np.testing.assert_array_equal(column_blocked(STACK_BOXES, [False, True, True, True]), [False, False, False, True])
+    assert column_blocked(np.zeros((0, 6))).shape == (0,)
+
+
+def test_a_carton_below_an_unlocated_or_unsure_one_is_never_picked():
+    # 0 (top of column A) is not located, 1 (top of column B) has a weak match: without the column rule the
+    # planner would take 2 or 3 from the row below, pulling them from under cartons still on the stack.
+    ok = np.array([False, True, True, True])
+    conf = np.array([0.0, 0.3, 0.9, 0.9])
+    free = choose_target(STACK_XYZ, conf, ok, TOOL, PLANNER, WORKSPACE)
+    assert free.target is not None and free.target.index in (2, 3)
+    choice = choose_target(STACK_XYZ, conf, ok, TOOL, PLANNER, WORKSPACE, blocked=column_blocked(STACK_BOXES))
+    assert choice.target is None and choice.blocked == 2
+    # once column B's top carton is sure it goes first, and column A stays blocked under the unlocated one
+    conf[1] = 0.9
+    choice = choose_target(STACK_XYZ, conf, ok, TOOL, PLANNER, WORKSPACE, blocked=column_blocked(STACK_BOXES))
+    assert choice.target.index == 1
+
+
+def test_plan_frame_blocks_under_unlocated_boxes_and_leaves_out_straddlers():
+    seen = Seen(STACK_BOXES.copy(), STACK_XYZ.copy(), np.full(4, 0.9), np.array([False, True, True, True]), {})
+    choice = plan_frame(seen, TOOL, CONFIG)
+    assert choice.target.index == 1 and choice.blocked == 2
+    # a box straddling the two top cartons is no carton: it blocks nothing and is not picked
+    straddler = np.array([[200, 100, 410, 250, 0.5, 0]])
+    seen = Seen(np.vstack([STACK_BOXES, straddler]), np.vstack([STACK_XYZ, [[0.95, 1.5, 1.4]]]), np.full(5, 0.9),
+                np.array([True, True, True, True, True]), {})
+    choice = plan_frame(seen, TOOL, CONFIG)
+    assert choice.covered == 1 and choice.target.index in (0, 1)
+
+
 def test_sequence_points_follow_the_shared_convention():
     choice = choose([[1.0, 1.5, 1.0], [1.5, 1.1, 0.4]])
     t = choice.target
@@ -165,6 +211,45 @@ def test_full_pick_sequence_grips_carries_and_releases(emu_link):
     np.testing.assert_allclose(grips[0][1], FACE + [0, PLANNER.press_m, 0], atol=2e-3)
     np.testing.assert_allclose(releases[0][1], PLANNER.place_world_m, atol=2e-3)
     assert set(outcome.steps_s) >= {"move_above", "approach", "vacuum", "retract", "move_place", "release"}
+
+
+def test_the_refine_runs_while_the_first_move_does_and_the_refined_face_is_picked(emu_link):
+    refined_face = FACE + np.array([0.02, 0.01, -0.015])  # the coarse face was 2.7 cm off
+    link, grips, _ = emu_link(face_probe(refined_face), time_scale=5.0)
+    picker = Picker(link, PLANNER, WORKSPACE)
+    picker.home()
+    coarse = target_for(FACE, picker)
+    seen_during = []
+
+    def retarget():
+        status = link.get_status()
+        seen_during.append((status.moving, len(moves_sent(link))))
+        return choose(np.array([refined_face]), tool=picker.tool_world_m()).target
+
+    outcome = picker.pick(coarse, retarget=retarget)
+    assert outcome.ok and [c for c, _ in grips] == ["carton-1"]
+    assert seen_during == [(True, 1)]  # called once, while the first move (sent, acknowledged) was running
+    moves = moves_sent(link)
+    np.testing.assert_allclose(moves[0], [FACE[0], coarse.travel_y_m, FACE[2]], atol=1e-6)  # out on the coarse face
+    np.testing.assert_allclose(moves[1], [refined_face[0], outcome.target.travel_y_m, refined_face[2]], atol=1e-6)
+    assert any(np.allclose(m, refined_face + [0, PLANNER.press_m, 0], atol=1e-6) for m in moves)
+    assert not any(np.allclose(m, FACE + [0, PLANNER.press_m, 0], atol=1e-3) for m in moves)
+    np.testing.assert_allclose(outcome.target.face_world_m, refined_face)
+    assert outcome.steps_s["refine"] > 0
+
+
+def test_a_refine_that_rejects_every_carton_ends_the_pick_at_the_travel_plane(emu_link):
+    link, grips, _ = emu_link(face_probe(), time_scale=25.0)
+    picker = Picker(link, PLANNER, WORKSPACE)
+    picker.home()
+    coarse = target_for(FACE, picker)
+    with pytest.raises(NoTarget, match="rejected every carton"):
+        picker.pick(coarse, retarget=lambda: None)
+    status = link.get_status()
+    assert not status.moving and not status.suction_on and not grips
+    assert len(moves_sent(link)) == 1  # the first move only, and it finished
+    np.testing.assert_allclose(np.array(status.position_um) / 1e6, [FACE[0], coarse.travel_y_m, FACE[2]], atol=1e-5)
+    assert not any(e.name == "SUCTION" for e in link.emulator.log_entries("exec"))
 
 
 def test_no_seal_is_retried_then_given_up(emu_link):
