@@ -3,7 +3,7 @@
 The sim renders each stack once (its clean render is cached) and each frame draws fresh sensor noise, so a
 set of a few stacks gives distinct frames. They are rendered before any timing starts; the replay source
 hands them to the loop's own Capture the way the `zed:` backend does (one side-by-side image split into two
-contiguous eyes on every read), so the capture stage costs what it costs with a camera, minus the driver.
+eyes on every read), so the capture stage costs what it costs with a camera, minus the driver.
 
     frames = render_frames(stacks=4, per_stack=2)         # list of SimFrame
     capture = replay_capture(frames)                      # edge_runtime.capture.Capture, on demand

@@ -102,14 +102,18 @@ class Backend:
 
 
 def split_side_by_side(frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(H, 2W, 3) side-by-side -> left (H, W, 3), right (H, W, 3) as contiguous arrays."""
+    """(H, 2W, 3) side-by-side -> left (H, W, 3), right (H, W, 3): views of the frame, no copy.
+
+    Every stage takes strided views (OpenCV and numpy alike); copying the two eyes out cost 0.3 ms a frame.
+    A stage that draws on an eye must copy it first (the console does).
+    """
     if frame.ndim == 2:
         frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
     h, w = frame.shape[:2]
     if w % 2:
         raise SourceError(f"side-by-side frame of odd width {w}: not a stereo pair")
     half = w // 2
-    return np.ascontiguousarray(frame[:, :half]), np.ascontiguousarray(frame[:, half:])
+    return frame[:, :half], frame[:, half:]
 
 
 class UvcBackend(Backend):

@@ -23,7 +23,7 @@ import numpy as np
 import onnxruntime as ort
 from onnxruntime.capi import onnxruntime_pybind11_state as ort_state
 
-from edge_runtime.letterbox import letterbox, to_blob
+from edge_runtime.letterbox import BlobWriter
 from edge_runtime.model_files import ModelFileError
 from edge_runtime.nms import NmsStats, non_max_suppression
 
@@ -224,7 +224,7 @@ class Detector:
         self.input_name = self.session.get_inputs()[0].name
         self.threads = threads
         self.nms_stats = NmsStats()
-        self._blob = np.zeros((1, 3, *self.meta.imgsz_hw), dtype=np.float32)
+        self._writer = BlobWriter(self.meta.imgsz_hw, self.meta.letterbox_color)  # letterbox + blob, preallocated
         log.info("detector %s: %s-%s %s, input %dx%d (HxW), %d classes, %d threads%s", self.path.name,
                  self.meta.variant, self.meta.scale, self.meta.precision, *self.meta.imgsz_hw, self.meta.nc,
                  threads, " (bare yolov5 metadata)" if self.meta.bare else "")
@@ -238,10 +238,9 @@ class Detector:
     ) -> tuple[np.ndarray, DetectTiming]:
         """HxWx3 uint8 BGR -> (M, 6) float32 x1, y1, x2, y2 (image px), conf, cls, and the stage timings."""
         t0 = time.monotonic()
-        padded, lb = letterbox(img_bgr, self.meta.imgsz_hw, color=self.meta.letterbox_color, stride=self.meta.stride)
-        to_blob(padded, out=self._blob)
+        lb = self._writer(img_bgr)
         t1 = time.monotonic()
-        raw = self.infer(self._blob)
+        raw = self.infer(self._writer.blob)
         t2 = time.monotonic()
         truncated_before = self.nms_stats.truncated
         candidates_before = self.nms_stats.candidates
@@ -256,6 +255,6 @@ class Detector:
 
     def warmup(self, runs: int = 1) -> None:
         """Run the session on a grey input so the first real frame does not pay for allocation."""
-        self._blob.fill(self.meta.letterbox_color[0] / 255)
+        blob = np.full((1, 3, *self.meta.imgsz_hw), self.meta.letterbox_color[0] / 255, dtype=np.float32)
         for _ in range(runs):
-            self.infer(self._blob)
+            self.infer(blob)

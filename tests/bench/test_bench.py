@@ -109,7 +109,7 @@ def test_replay_capture_splits_side_by_side_and_wraps():
     finally:
         capture.close()
     assert a.left.shape == (8, 8, 3) and a.left.max() == 0 and a.right.min() == 200
-    assert b.seq == a.seq + 1 and b.truth == "truth" and a.left.flags.c_contiguous
+    assert b.seq == a.seq + 1 and b.truth == "truth"
 
 
 def test_pin_cores_and_stats():

@@ -54,7 +54,7 @@ def test_split_side_by_side_gives_each_eye():
     left, right = split_side_by_side(frame)
     assert left.shape == right.shape == (4, 5, 3)
     assert (left == 0).all() and (right == 7).all()
-    assert left.flags["C_CONTIGUOUS"] and right.flags["C_CONTIGUOUS"]
+    assert np.shares_memory(left, frame) and np.shares_memory(right, frame)  # views: no copy per frame
     with pytest.raises(SourceError, match="odd width"):
         split_side_by_side(np.zeros((4, 11, 3), np.uint8))
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from edge_runtime.letterbox import letterbox, to_blob
+from edge_runtime.letterbox import BlobWriter, letterbox, to_blob
 
 
 def _image(h, w, seed=0):
@@ -77,3 +77,28 @@ def test_blob_is_rgb_nchw_zero_to_one_and_reuses_the_buffer():
 def test_rejects_non_colour_images():
     with pytest.raises(ValueError, match="HxWx3"):
         letterbox(np.zeros((10, 10), np.uint8), (32, 32))
+
+
+@pytest.mark.parametrize("src_hw, shape_hw", [((720, 1280), (384, 640)), ((720, 1280), (640, 640)),
+                                              ((480, 640), (416, 416)), ((384, 640), (384, 640)),
+                                              ((300, 200), (416, 416))])
+def test_blob_writer_gives_the_same_blob_and_record_as_letterbox_then_to_blob(src_hw, shape_hw):
+    rng = np.random.default_rng(7)
+    writer = BlobWriter(shape_hw, (114, 114, 114))
+    for _ in range(2):  # the second frame reuses the layout (border written once)
+        img = rng.integers(0, 256, (*src_hw, 3), dtype=np.uint8)
+        padded, lb = letterbox(img, shape_hw, color=(114, 114, 114))
+        assert writer(img) == lb
+        np.testing.assert_array_equal(writer.blob, to_blob(padded))
+
+
+def test_blob_writer_follows_a_change_of_source_size_and_takes_strided_views():
+    rng = np.random.default_rng(8)
+    writer = BlobWriter((384, 640))
+    sbs = rng.integers(0, 256, (720, 2560, 3), dtype=np.uint8)
+    for img in (sbs[:, :1280], rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), sbs[:, 1280:]):
+        padded, lb = letterbox(img, (384, 640))
+        assert writer(img) == lb
+        np.testing.assert_array_equal(writer.blob, to_blob(padded))
+    with pytest.raises(ValueError, match="HxWx3"):
+        writer(np.zeros((10, 10), np.uint8))
