@@ -74,6 +74,7 @@ class PlannerConfig:
     """Which carton next and how the grasp sequence runs."""
 
     min_confidence: float = _spec(0.0, 1.0)
+    min_coarse_confidence: float = _spec(0.0, 1.0)
     max_covered_frac: float = _spec(0.0, 1.0)
     row_tolerance_m: float = _spec(0.0, 2.0)
     standoff_m: float = _spec(0.02, 1.0)

@@ -136,7 +136,8 @@ def plan_frame(seen: Seen, tool_world_m: np.ndarray, config: Config, skipped_wor
     planner = config.planner
     own = covered_by_better(seen.dets) <= planner.max_covered_frac
     choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok & own, tool_world_m, planner, config.workspace,
-                           list(skipped_world_m), refine=refine, blocked=column_blocked(seen.dets, own))
+                           list(skipped_world_m), refine=refine, blocked=column_blocked(seen.dets, own),
+                           refined=seen.refined)
     choice.covered = int((seen.ok & ~own).sum())
     return choice
 

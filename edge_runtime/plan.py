@@ -2,7 +2,7 @@
 
 Choice (a pure function of the located cartons): boxes that lie mostly inside more confident ones
 (`covered_by_better`: one straddling two cartons) are left out by the loop; cartons whose stereo match is less confident than
-`planner.min_confidence` are never picked; of the rest, the top row goes first (face centres within
+`planner.min_confidence` (refined) or `planner.min_coarse_confidence` (coarse) are never picked; of the rest, the top row goes first (face centres within
 `row_tolerance_m` of the highest), and within it the carton nearest the tool. A carton whose standoff or
 face point lies outside the workspace envelope, or that was skipped earlier, is passed over. Given the
 detection boxes, a carton with any other detection above it in its column (an unlocated, low-confidence,
@@ -144,10 +144,14 @@ def choose_target(
     skipped_world_m: list[np.ndarray] = (),
     refine: Refine | None = None,
     blocked: np.ndarray | None = None,
+    refined: np.ndarray | None = None,
 ) -> Choice:
     """Top row first, then nearest the tool; xyz_world_m (M, 3) face centres, confidence (M,), ok (M,).
 
     `blocked` (M,) bool (column_blocked of the boxes): those cartons are never picked, however sure.
+    `refined` (M,) bool: which faces are refined (default: all, or none with `refine`). A refined face must
+    be `planner.min_confidence` sure; a coarse one `planner.min_coarse_confidence` (it is refined before
+    any pick, with `refine`, or only travelled to, by the loop's first move).
 
     With `refine`, the given positions are coarse (edge_runtime.locate, refine=False): the carton chosen
     is refined (`refine(i)` -> its accurate face centre (3,) world m, confidence, ok) and the choice made
@@ -155,8 +159,11 @@ def choose_target(
     goes before unrefined ones there). A carton the refine rejects drops out, so the next one is tried; at
     most every carton is refined once. The target is always refined.
     """
+    m = len(np.asarray(ok).reshape(-1))
+    exact = np.full(m, refine is None) if refined is None else np.array(refined, dtype=bool).reshape(m)
     if refine is None:
-        return _choose(xyz_world_m, confidence, ok, tool_world_m, planner, workspace, skipped_world_m, (), blocked)
+        return _choose(xyz_world_m, confidence, ok, tool_world_m, planner, workspace, skipped_world_m, (), blocked,
+                       exact)
     xyz = np.array(xyz_world_m, dtype=np.float64).reshape(-1, 3)
     conf = np.array(confidence, dtype=np.float64).reshape(-1)
     good = np.array(ok, dtype=bool).reshape(-1)
@@ -165,26 +172,30 @@ def choose_target(
         # A refined carton still in the top row is taken over an unrefined neighbour nearer the tool: the
         # coarse centres move when refined, and chasing the nearest would refine the whole row every frame.
         choice = _choose(xyz, conf, good, tool_world_m, planner, workspace, skipped_world_m,
-                         [i for i in done if good[i]], blocked)
+                         [i for i in done if good[i]], blocked, exact)
         if choice.target is None or choice.target.index in done:
             break
         i = choice.target.index
         done.append(i)
         xyz[i], conf[i], good[i] = refine(i)
+        exact[i] = True
     choice.refined = len(done)
     choice.refine_rejected = int((~good[done]).sum()) if done else 0
     return choice
 
 
 def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, workspace: WorkspaceConfig,
-            skipped_world_m, prefer: list[int] = (), blocked: np.ndarray | None = None) -> Choice:
+            skipped_world_m, prefer: list[int] = (), blocked: np.ndarray | None = None,
+            refined: np.ndarray | None = None) -> Choice:
     """choose_target on fixed positions; within the top row, the cartons in `prefer` (refined) go first."""
     xyz_world_m = np.asarray(xyz_world_m, dtype=np.float64).reshape(-1, 3)
     confidence = np.asarray(confidence, dtype=np.float64).reshape(-1)
     ok = np.asarray(ok, dtype=bool).reshape(-1)
     choice = Choice(target=None, candidates=len(xyz_world_m))
     good = ok & np.isfinite(xyz_world_m).all(axis=1)
-    sure = good & (confidence >= planner.min_confidence)
+    bar = planner.min_confidence if refined is None else \
+        np.where(refined, planner.min_confidence, planner.min_coarse_confidence)
+    sure = good & (confidence >= bar)
     choice.low_confidence = int((good & ~sure).sum())
     if not sure.any():
         return choice

@@ -138,9 +138,11 @@ def build_perception(config: Config) -> Perception:
     calibration = load_calibration(calib_path)
     detector = Detector(model_path, threads=config.model.threads)
     detector.warmup()
-    # The locator rejects only what it cannot measure; the planner applies planner.min_confidence itself,
-    # so low-confidence faces are counted apart from failed locates.
-    locator = Locator(calibration, method=config.stereo.method, min_confidence=0.0,
+    # The locator is given the planner's confidence bar, as `coldpick calib locate-bench` measures it: below
+    # it the refine falls back to the carton's outline (a plain face has nothing inside to match) before it
+    # gives up with "low-confidence". With 0.0 here the loop never took that fallback, so it ran another
+    # locator than the one measured, and the plain-faced top cartons of `make run` stayed below the bar.
+    locator = Locator(calibration, method=config.stereo.method, min_confidence=config.planner.min_confidence,
                       z_range_m=(config.stereo.z_near_m, config.stereo.z_far_m))
     return Perception(Rectifier(calibration), detector, locator, config.model)
 

@@ -132,6 +132,20 @@ def test_a_carton_below_an_unlocated_or_unsure_one_is_never_picked():
     assert choice.target.index == 1
 
 
+def test_a_coarse_face_needs_the_coarse_bar_and_the_refined_one_the_full_bar():
+    xyz = np.array([[1.0, 1.5, 1.4]])
+    conf = np.array([0.6])  # above min_coarse_confidence, below min_confidence
+    assert PLANNER.min_coarse_confidence < 0.6 < PLANNER.min_confidence
+    assert choose_target(xyz, conf, [True], TOOL, PLANNER, WORKSPACE, refined=[False]).target.index == 0
+    assert choose_target(xyz, conf, [True], TOOL, PLANNER, WORKSPACE, refined=[True]).target is None
+    assert choose_target(xyz, conf, [True], TOOL, PLANNER, WORKSPACE).target is None  # default: all refined
+    # with a refine callback the coarse face is a candidate; its refined confidence decides
+    for refined_conf, picked in ((0.65, False), (0.8, True)):
+        choice = choose_target(xyz, conf, [True], TOOL, PLANNER, WORKSPACE,
+                               refine=lambda i: (xyz[i] + 0.01, refined_conf, True))
+        assert (choice.target is not None) == picked and choice.refined == 1
+
+
 def test_plan_frame_blocks_under_unlocated_boxes_and_leaves_out_straddlers():
     seen = Seen(STACK_BOXES.copy(), STACK_XYZ.copy(), np.full(4, 0.9), np.array([False, True, True, True]), {})
     choice = plan_frame(seen, TOOL, CONFIG)

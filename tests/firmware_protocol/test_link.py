@@ -53,6 +53,17 @@ def drain(lk):
     return out
 
 
+def wait_event(lk, kind, timeout_s=2.0):
+    """The first event of `kind` within timeout_s (others are dropped), or None. The MCU reports the
+    motion's end before the fault that ended it, so a FAULT may still be on the wire when the wait returns."""
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        event = lk.next_event(left)
+        if event is not None and event.kind == kind:
+            return event
+    return None
+
+
 def test_handshake_over_a_real_pty(link):
     assert link.emulator.tty_path.startswith("/dev/pts/")
     info = link.mcu_info
@@ -132,7 +143,8 @@ def test_estop_button_latches_until_pulled_out(link):
     link.emulator.press_estop()
     with pytest.raises(MotionFailed, match="ESTOP"):
         link.wait_motion_done(timeout_s=2)
-    fault = next(e for e in drain(link) if e.kind == "FAULT")
+    fault = wait_event(link, "FAULT")
+    assert fault is not None, "no FAULT event within 2 s of the e-stop"
     assert fault.message.raised == codec.FAULT["ESTOP"] and codec.STATES[fault.message.state] == "ESTOP"
     status = link.get_status()
     assert status.state == "ESTOP" and status.suction_on and not status.homed
