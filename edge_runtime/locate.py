@@ -98,7 +98,8 @@ class Locator:
                  inner_frac: float = 0.7, outline_frac: float = 0.08, min_confidence: float = 0.5,
                  coarse_area_px: int = 3000, sgbm_scale: float = 0.5, narrow: bool = True,
                  extent: ExtentConfig = ExtentConfig(), max_refine_shift_px: float = 0.25,
-                 above_overlap: float = 0.5, above_inside: float = 0.5, above_behind_m: float = 0.05):
+                 above_overlap: float = 0.5, above_inside: float = 0.5, above_behind_m: float = 0.05,
+                 beside_overlap: float = 0.5):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -113,6 +114,7 @@ class Locator:
         self.narrow = narrow
         self.max_refine_shift_px = max_refine_shift_px
         self.above_overlap, self.above_inside, self.above_behind_m = above_overlap, above_inside, above_behind_m
+        self.beside_overlap = beside_overlap
         self.extent = extent
         Q = calibration.rect.Q
         self._Q = Q
@@ -145,7 +147,7 @@ class Locator:
             if refine:
                 d = np.array([mt.plane[0] for mt in matches])
                 matches = [self._refine_box(pair, dets[i, :4], matches[i],
-                                            self._top_bound(dets[i, :4], d[i], dets[:, :4], d, skip=i))
+                                            self._bounds(dets[i, :4], d[i], dets[:, :4], d, skip=i))
                            for i in range(m)]
         else:
             dmap = self._dense(*pair.whole()) if m else None
@@ -157,8 +159,8 @@ class Locator:
         """The full (refined) result for one detection (>=4,) xyxy_px: a Located of one row.
 
         neighbours (N, >=4) xyxy_px: the frame's other detections (det itself may be among them). A carton
-        sitting on this one bounds its front face's top (see `_top_bound`); without them only the stereo
-        does, and `locate(refine=True)` on the same detections gives the same result as passing them here.
+        sitting on this one, or beside it, bounds its front face (see `_bounds`); without them only the
+        stereo does, and `locate(refine=True)` on the same detections gives the same result as passing them here.
         """
         det = np.asarray(det, np.float64).reshape(-1)
         if self.method != "box" or neighbours is None or not len(neighbours):
@@ -168,12 +170,12 @@ class Locator:
         boxes = np.asarray(neighbours, np.float64).reshape(len(neighbours), -1)[:, :4]
         boxes = boxes[~np.all(np.abs(boxes - det[:4]) < 1e-6, axis=1)]
         coarse = self._coarse_box(pair, det[:4])
-        above = self._above(det[:4], boxes)
+        near = np.unique(np.concatenate(self._bounding(det[:4], boxes)))
         d = np.full(len(boxes), np.nan)
         if not np.isnan(coarse.plane[0]):
-            d[above] = [self._coarse_box(pair, boxes[j]).plane[0] for j in above]  # only those that may bound it
-        top = self._top_bound(det[:4], coarse.plane[0], boxes, d)
-        return self._located([self._refine_box(pair, det[:4], coarse, top)], t0)
+            d[near] = [self._coarse_box(pair, boxes[j]).plane[0] for j in near]  # only those that may bound it
+        bounded = self._bounds(det[:4], coarse.plane[0], boxes, d)
+        return self._located([self._refine_box(pair, det[:4], coarse, bounded)], t0)
 
     def _located(self, matches: list[_Match], t0: float) -> Located:
         m = len(matches)
@@ -268,47 +270,67 @@ class Locator:
         reason = "ok" if distinct >= 0.5 else "ambiguous"
         return _Match((d, 0.0, 0.0), float(np.clip(ncc, 0, 1) * distinct), reason, face, distinct=distinct)
 
-    def _above(self, xyxy, boxes: np.ndarray) -> np.ndarray:
-        """Indices of the boxes (N, 4) that may be a carton sitting on this one: over most of its width (or
-        theirs), mostly above it, overlapping only its upper half."""
+    def _bounding(self, xyxy, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Which boxes (N, 4) may bound this one's front face: (above, right, left) index arrays.
+
+        above: a carton sitting on it, over most of its width (or the other's), mostly above it and
+        overlapping only its upper half. right / left: a neighbour beside it across its centre row, whose
+        near edge is inside this box on that side and lies on the image centre's side of it (see _bounds).
+        """
         x0, y0, x1, y1 = xyxy
+        none = np.zeros(0, int)
         if not len(boxes):
-            return np.zeros(0, int)
+            return none, none, none
         bx0, by0, bx1, by1 = boxes.T
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         ow = np.minimum(x1, bx1) - np.maximum(x0, bx0)
         oh = np.minimum(y1, by1) - np.maximum(y0, by0)
-        ok = (ow > 0) & (oh > 0) & (ow >= oh) & (ow >= self.above_overlap * np.minimum(x1 - x0, bx1 - bx0)) \
-            & (oh <= self.above_inside * (by1 - by0)) & (by1 < (y0 + y1) / 2) & (by0 < y0)
-        return np.flatnonzero(ok)
+        above = (ow > 0) & (oh > 0) & (ow >= oh) & (ow >= self.above_overlap * np.minimum(x1 - x0, bx1 - bx0)) \
+            & (oh <= self.above_inside * (by1 - by0)) & (by1 < cy) & (by0 < y0)
+        beside = (oh >= self.beside_overlap * np.minimum(y1 - y0, by1 - by0)) & (by0 < cy) & (by1 > cy)
+        u0 = -self._Q[0, 3]  # the principal point's column: where lines going back in depth converge
+        right = beside & (bx0 > cx) & (bx0 < x1) & (bx0 < u0)
+        left = beside & (bx1 < cx) & (bx1 > x0) & (bx1 > u0)
+        return np.flatnonzero(above), np.flatnonzero(right), np.flatnonzero(left)
 
-    def _top_bound(self, xyxy, d_self: float, boxes: np.ndarray, d: np.ndarray, skip: int = -1) -> float:
-        """The top of the front face as bounded by a detection above (its bottom edge), else the box's own.
+    def _bounds(self, xyxy, d_self: float, boxes: np.ndarray, d: np.ndarray, skip: int = -1) -> np.ndarray:
+        """The box (4,) cut back to the edges of the neighbouring detections that bound its front face.
 
-        A top face seen beside a narrower (or set-back) carton above reaches far up the image, so the
-        visible box takes in the front of the carton above, which is at (nearly) the same depth: the stereo
-        cannot tell the two fronts apart, but the detection above can. On 40 sim scenes' true boxes the
-        boxes so bounded had 11.7 px of top face on average and 3.1 px after. A detection clearly behind
-        this face (`above_behind_m`) or of unknown depth does not bound it: what overlaps may be either's.
+        The faces that go back from the front (a top face seen from above, a side face) recede toward the
+        image centre, so a carton's visible box reaches over its neighbours on the centre's side: over the
+        front of the carton sitting on it (a top face seen beside a narrower or set-back one) and, along
+        its top face's back edge, over the next carton in the row. Those fronts are at (nearly) the face's
+        own depth, so the stereo cannot tell them apart, but their detections can: the bottom edge of a
+        carton above bounds the top, and the near edge of a neighbour on the centre's side bounds that side
+        (the neighbour's own box does not reach over this one there). On 40 sim scenes' true boxes so
+        bounded, the top face left in the box went from 11.7 to 3.1 px mean, the side from 14-17 to 7 px.
+        A detection clearly behind this face (`above_behind_m`) or of unknown depth bounds nothing: what
+        overlaps may be either carton's.
         """
-        y0 = float(xyxy[1])
+        out = np.asarray(xyxy, np.float64).copy()
         if np.isnan(d_self):
-            return y0
+            return out
         z_self = self.depth_at(d_self)
-        top = y0
-        for j in self._above(xyxy, boxes):
-            if j == skip or not np.isfinite(d[j]) or self.depth_at(d[j]) > z_self + self.above_behind_m:
-                continue
-            top = max(top, float(boxes[j, 3]))
-        return min(top, y0 + self.extent.max_cut * (float(xyxy[3]) - y0))
+        x0, y0, x1, y1 = out
+        ok = lambda j: j != skip and np.isfinite(d[j]) and self.depth_at(d[j]) <= z_self + self.above_behind_m  # noqa: E731
+        above, right, left = self._bounding(out, boxes)
+        cut = self.extent.max_cut
+        for j in filter(ok, above):
+            out[1] = max(out[1], min(float(boxes[j, 3]), y0 + cut * (y1 - y0)))
+        for j in filter(ok, right):
+            out[2] = min(out[2], max(float(boxes[j, 0]), x1 - cut * (x1 - x0)))
+        for j in filter(ok, left):
+            out[0] = max(out[0], min(float(boxes[j, 2]), x0 + cut * (x1 - x0)))
+        return out
 
     def depth_at(self, d_px: float) -> float:
         """The depth (m) of a rectified disparity d_px."""
         Q = self._Q
         return float(Q[2, 3] / (Q[3, 2] * d_px + Q[3, 3]))
 
-    def _refine_box(self, pair: "_Pair", xyxy, coarse: _Match, top_px: float | None = None) -> _Match:
+    def _refine_box(self, pair: "_Pair", xyxy, coarse: _Match, bounded: np.ndarray | None = None) -> _Match:
         """Sub-pixel plane, narrowing to the front face, the plane again on it, and the occlusion test;
-        top_px: a bound on the face's top from a detection above (`_top_bound`)."""
+        bounded (4,): the box cut back by the neighbouring detections (`_bounds`), where the narrowing starts."""
         h, w = pair.shape
         if coarse.reason in ("too-small", "outside-image", "cut-off"):
             return coarse  # the box itself is unusable
@@ -333,12 +355,14 @@ class Locator:
                     best = outline
         if best.reason != "ok" or not self.narrow:
             return _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct)
-        if top_px is not None and top_px > y0 + 0.25:
-            # The carton above bounds the face: narrow inside the box below its bottom edge. The plane is
-            # about the box centre, so it moves with it.
+        if bounded is not None and np.abs(bounded - np.asarray(xyxy, np.float64)).max() > 0.25:
+            # Neighbours bound the face: narrow inside the box they leave. The plane is about the box
+            # centre, so it moves with it.
             d0, gu, gv = best.plane
-            xyxy = np.array([x0, top_px, x1, y1])
-            best = _Match((d0 + gv * (top_px - y0) / 2, gu, gv), best.confidence, best.reason, xyxy, True, best.distinct)
+            du = (bounded[0] + bounded[2] - x0 - x1) / 2
+            dv = (bounded[1] + bounded[3] - y0 - y1) / 2
+            xyxy = bounded
+            best = _Match((d0 + gu * du + gv * dv, gu, gv), best.confidence, best.reason, xyxy, True, best.distinct)
         return self._narrowed(gl, gr, xyxy, best,
                               lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start))
 
