@@ -273,8 +273,9 @@ class Locator:
     def _bounding(self, xyxy, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Which boxes (N, 4) may bound this one's front face: (above, right, left) index arrays.
 
-        above: a carton sitting on it, over most of its width (or the other's), mostly above it and
-        overlapping only its upper half. right / left: a neighbour beside it across its centre row, whose
+        above: a carton sitting on it, over most of its width (or the other's), mostly above it,
+        overlapping only its upper half, and with its bottom edge below the image centre's row (above it,
+        that carton's side and bottom faces recede downward and its box reaches down past its front). right / left: a neighbour beside it across its centre row, whose
         near edge is inside this box on that side and lies on the image centre's side of it (see _bounds).
         """
         x0, y0, x1, y1 = xyxy
@@ -285,10 +286,10 @@ class Locator:
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         ow = np.minimum(x1, bx1) - np.maximum(x0, bx0)
         oh = np.minimum(y1, by1) - np.maximum(y0, by0)
+        u0, v0 = -self._Q[0, 3], -self._Q[1, 3]  # the principal point: where lines going back in depth converge
         above = (ow > 0) & (oh > 0) & (ow >= oh) & (ow >= self.above_overlap * np.minimum(x1 - x0, bx1 - bx0)) \
-            & (oh <= self.above_inside * (by1 - by0)) & (by1 < cy) & (by0 < y0)
+            & (oh <= self.above_inside * (by1 - by0)) & (by1 < cy) & (by0 < y0) & (by1 > v0)
         beside = (oh >= self.beside_overlap * np.minimum(y1 - y0, by1 - by0)) & (by0 < cy) & (by1 > cy)
-        u0 = -self._Q[0, 3]  # the principal point's column: where lines going back in depth converge
         right = beside & (bx0 > cx) & (bx0 < x1) & (bx0 < u0)
         left = beside & (bx1 < cx) & (bx1 > x0) & (bx1 > u0)
         return np.flatnonzero(above), np.flatnonzero(right), np.flatnonzero(left)
