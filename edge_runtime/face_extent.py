@@ -51,6 +51,8 @@ class ExtentConfig:
     margin_px: int = 8  # rows and columns read around the box (level px)
     strip_px: tuple[int, int] = (2, 14)  # the occlusion test's strip: this far beyond a side, full-res px
     edge_weight: float = 3.0  # weight of the shading step at a crease (two faces of one carton are lit apart)
+    edge_cap: float = 2.0  # the step counts up to this (in the face's spread): the box's own edge, the carton
+    # against what is behind it, steps far more than a crease and would hold a crease next to it
     edge_front_tolerance: float = 0.05  # per line: how front-like the lines beyond a crease may match
     passes: int = 2  # columns, rows, and columns again when the rows moved a lot
     work_area_px: int = 6000  # a larger box is downscaled 2x or 4x to about this many pixels
@@ -310,7 +312,7 @@ def _split(grid: _Grid, face, box, axis: str, right_dir) -> tuple[float, float]:
             # front face (they match better off the plane than on it): print inside a face has steps too.
             off_plane = ((C[None, :, j0] - np.minimum(model, other[None, :])) * (beyond & inside[None, :])).sum(axis=1)
             bonus = cfg.edge_weight * _steps(grid, axis, cand, step, (r0, r1) if axis == "cols" else (c0, c1),
-                                             clear=cfg.edge_clear_lines)
+                                             cfg.edge_cap, clear=cfg.edge_clear_lines)
             n_beyond = (beyond & inside[None, :]).sum(axis=1)
             total = total - np.where(off_plane > -cfg.edge_front_tolerance * n_beyond, bonus, 0.0)
         best = int(np.argmin(total))
@@ -318,7 +320,7 @@ def _split(grid: _Grid, face, box, axis: str, right_dir) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def _steps(grid: _Grid, axis: str, cand: np.ndarray, step: float, span: tuple[int, int], cap: float = 10.0,
+def _steps(grid: _Grid, axis: str, cand: np.ndarray, step: float, span: tuple[int, int], cap: float,
            clear: int = 0) -> np.ndarray:
     """Shading step at each crease candidate (K,): |median inside - median outside| of 3-line bands over
     the lines `span` (level indices across the axis), in units of the face's own spread; 0 at the box edge."""
