@@ -270,12 +270,14 @@ class Locator:
         reason = "ok" if distinct >= 0.5 else "ambiguous"
         return _Match((d, 0.0, 0.0), float(np.clip(ncc, 0, 1) * distinct), reason, face, distinct=distinct)
 
-    def _bounding(self, xyxy, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Which boxes (N, 4) may bound this one's front face: (above, right, left) index arrays.
+    def _bounding(self, xyxy, boxes: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Which boxes (N, 4) may bound this one's front face: (above, below, right, left) index arrays.
 
         above: a carton sitting on it, over most of its width (or the other's), mostly above it,
         overlapping only its upper half, and with its bottom edge below the image centre's row (above it,
-        that carton's side and bottom faces recede downward and its box reaches down past its front). right / left: a neighbour beside it across its centre row, whose
+        that carton's side and bottom faces recede downward and its box reaches down past its front).
+        below: the same, mirrored, for a carton this one sits on, above the image centre's row (a bottom
+        face seen from below reaches down over the front of a narrower carton underneath). right / left: a neighbour beside it across its centre row, whose
         near edge is inside this box on that side and lies on the image centre's side of it (see _bounds).
         """
         x0, y0, x1, y1 = xyxy
@@ -289,10 +291,12 @@ class Locator:
         u0, v0 = -self._Q[0, 3], -self._Q[1, 3]  # the principal point: where lines going back in depth converge
         above = (ow > 0) & (oh > 0) & (ow >= oh) & (ow >= self.above_overlap * np.minimum(x1 - x0, bx1 - bx0)) \
             & (oh <= self.above_inside * (by1 - by0)) & (by1 < cy) & (by0 < y0) & (by1 > v0)
+        below = (ow > 0) & (oh > 0) & (ow >= oh) & (ow >= self.above_overlap * np.minimum(x1 - x0, bx1 - bx0)) \
+            & (oh <= self.above_inside * (by1 - by0)) & (by0 > cy) & (by1 > y1) & (by0 < v0)
         beside = (oh >= self.beside_overlap * np.minimum(y1 - y0, by1 - by0)) & (by0 < cy) & (by1 > cy)
         right = beside & (bx0 > cx) & (bx0 < x1) & (bx0 < u0)
         left = beside & (bx1 < cx) & (bx1 > x0) & (bx1 > u0)
-        return np.flatnonzero(above), np.flatnonzero(right), np.flatnonzero(left)
+        return np.flatnonzero(above), np.flatnonzero(below), np.flatnonzero(right), np.flatnonzero(left)
 
     def _bounds(self, xyxy, d_self: float, boxes: np.ndarray, d: np.ndarray, skip: int = -1) -> np.ndarray:
         """The box (4,) cut back to the edges of the neighbouring detections that bound its front face.
@@ -302,8 +306,9 @@ class Locator:
         front of the carton sitting on it (a top face seen beside a narrower or set-back one) and, along
         its top face's back edge, over the next carton in the row. Those fronts are at (nearly) the face's
         own depth, so the stereo cannot tell them apart, but their detections can: the bottom edge of a
-        carton above bounds the top, and the near edge of a neighbour on the centre's side bounds that side
-        (the neighbour's own box does not reach over this one there). On 40 sim scenes' true boxes so
+        carton above bounds the top (above the image centre, the top edge of the carton below bounds the
+        bottom), and the near edge of a neighbour on the centre's side bounds that side (the neighbour's
+        own box does not reach over this one there). On 40 sim scenes' true boxes so
         bounded, the top face left in the box went from 11.7 to 3.1 px mean, the side from 14-17 to 7 px.
         A detection clearly behind this face (`above_behind_m`) or of unknown depth bounds nothing: what
         overlaps may be either carton's.
@@ -314,10 +319,12 @@ class Locator:
         z_self = self.depth_at(d_self)
         x0, y0, x1, y1 = out
         ok = lambda j: j != skip and np.isfinite(d[j]) and self.depth_at(d[j]) <= z_self + self.above_behind_m  # noqa: E731
-        above, right, left = self._bounding(out, boxes)
+        above, below, right, left = self._bounding(out, boxes)
         cut = self.extent.max_cut
         for j in filter(ok, above):
             out[1] = max(out[1], min(float(boxes[j, 3]), y0 + cut * (y1 - y0)))
+        for j in filter(ok, below):
+            out[3] = min(out[3], max(float(boxes[j, 1]), y1 - cut * (y1 - y0)))
         for j in filter(ok, right):
             out[2] = min(out[2], max(float(boxes[j, 0]), x1 - cut * (x1 - x0)))
         for j in filter(ok, left):
