@@ -48,6 +48,7 @@ class ExtentConfig:
     other_min_px: int = 2  # 'other surface' means a residual at least this far from the plane
     min_gain: float = 0.5  # summed cost a crease must save over 'no crease'
     max_cut: float = 0.6  # a crease lies in the outer part of the box: at most this fraction from a side
+    min_keep: float = 0.35  # and the two of an axis leave at least this fraction of it (see _kept_span)
     margin_px: int = 8  # rows and columns read around the box (level px)
     strip_px: tuple[int, int] = (2, 14)  # the occlusion test's strip: this far beyond a side, full-res px
     edge_weight: float = 3.0  # weight of the shading step at a crease (two faces of one carton are lit apart)
@@ -149,14 +150,21 @@ def face_extent(gl: np.ndarray, gr: np.ndarray, xyxy_px, plane, geometry: RectGe
     r1, c1 = r0 + (r1 - r0) // s * s, c0 + (c1 - c0) // s * s
     grid = _Grid(gl[r0:r1, c0:c1], gr[r0:r1, c0:c1], r0, c0, s, geometry, n, c, cfg)
     face = box.copy()
-    face[0], face[2] = _split(grid, face, box, "cols", right_dir)
-    face[1], face[3] = _split(grid, face, box, "rows", right_dir)
+    face[0], face[2] = _kept_span(_split(grid, face, box, "cols", right_dir), box[0], box[2], cfg)
+    face[1], face[3] = _kept_span(_split(grid, face, box, "rows", right_dir), box[1], box[3], cfg)
     if cfg.passes > 1 and (face[1] - box[1] > 0.2 * (box[3] - box[1]) or box[3] - face[3] > 0.2 * (box[3] - box[1])):
         # A large top (or bottom) face took in much of the rows the columns were judged on: once more.
-        face[0], face[2] = _split(grid, face, box, "cols", right_dir)
+        face[0], face[2] = _kept_span(_split(grid, face, box, "cols", right_dir), box[0], box[2], cfg)
     narrowed = tuple(side for k, side in enumerate(SIDES) if abs(face[k] - box[k]) > 0.25)
     occluded = tuple(side for k, side in enumerate(SIDES) if side not in narrowed and _nearer_beyond(grid, face, k, right_dir))
     return FaceExtent(face, narrowed, occluded)
+
+
+def _kept_span(bounds: tuple[float, float], lo: float, hi: float, cfg: ExtentConfig) -> tuple[float, float]:
+    """The two bounds of one axis, or the box's own when they leave less than min_keep of it: two deep
+    creases from both sides are a plane gone wrong (a plain face fitted a pixel off), not a face."""
+    a, b = bounds
+    return (a, b) if b - a >= cfg.min_keep * (hi - lo) else (lo, hi)
 
 
 def _scale(box, cfg: ExtentConfig) -> int:
