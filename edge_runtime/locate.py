@@ -99,7 +99,7 @@ class Locator:
                  coarse_area_px: int = 3000, sgbm_scale: float = 0.5, narrow: bool = True,
                  extent: ExtentConfig = ExtentConfig(), max_refine_shift_px: float = 0.25,
                  above_overlap: float = 0.5, above_inside: float = 0.5, above_behind_m: float = 0.05,
-                 beside_overlap: float = 0.5):
+                 beside_overlap: float = 0.5, cover_frac: float = 0.5):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -114,7 +114,7 @@ class Locator:
         self.narrow = narrow
         self.max_refine_shift_px = max_refine_shift_px
         self.above_overlap, self.above_inside, self.above_behind_m = above_overlap, above_inside, above_behind_m
-        self.beside_overlap = beside_overlap
+        self.beside_overlap, self.cover_frac = beside_overlap, cover_frac
         self.extent = extent
         Q = calibration.rect.Q
         self._Q = Q
@@ -170,7 +170,7 @@ class Locator:
         boxes = np.asarray(neighbours, np.float64).reshape(len(neighbours), -1)[:, :4]
         boxes = boxes[~np.all(np.abs(boxes - det[:4]) < 1e-6, axis=1)]
         coarse = self._coarse_box(pair, det[:4])
-        near = np.unique(np.concatenate(self._bounding(det[:4], boxes)))
+        near = np.unique(np.concatenate(self._bounding(det[:4], boxes)))  # over, of the unbounded box, takes in all
         d = np.full(len(boxes), np.nan)
         if not np.isnan(coarse.plane[0]):
             d[near] = [self._coarse_box(pair, boxes[j]).plane[0] for j in near]  # only those that may bound it
@@ -271,13 +271,14 @@ class Locator:
         return _Match((d, 0.0, 0.0), float(np.clip(ncc, 0, 1) * distinct), reason, face, distinct=distinct)
 
     def _bounding(self, xyxy, boxes: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Which boxes (N, 4) may bound this one's front face: (above, below, right, left) index arrays.
+        """Which boxes (N, 4) may bound this one's front face: (above, below, right, left, over) index arrays.
 
         above: a carton sitting on it, over most of its width (or the other's), mostly above it,
         overlapping only its upper half, and with its bottom edge below the image centre's row (above it,
         that carton's side and bottom faces recede downward and its box reaches down past its front).
         below: the same, mirrored, for a carton this one sits on, above the image centre's row (a bottom
-        face seen from below reaches down over the front of a narrower carton underneath). right / left: a neighbour beside it across its centre row, whose
+        face seen from below reaches down over the front of a narrower carton underneath).
+        over: any box that overlaps this one's inner part (what the match is made on; see _bounds). right / left: a neighbour beside it across its centre row, whose
         near edge is inside this box on that side and lies on the image centre's side of it (see _bounds).
         """
         x0, y0, x1, y1 = xyxy
@@ -296,10 +297,22 @@ class Locator:
         beside = (oh >= self.beside_overlap * np.minimum(y1 - y0, by1 - by0)) & (by0 < cy) & (by1 > cy)
         right = beside & (bx0 > cx) & (bx0 < x1) & (bx0 < u0)
         left = beside & (bx1 < cx) & (bx1 > x0) & (bx1 > u0)
-        return np.flatnonzero(above), np.flatnonzero(below), np.flatnonzero(right), np.flatnonzero(left)
+        ix0, iy0, ix1, iy1 = self._inner_f(xyxy)
+        over = (np.minimum(ix1, bx1) > np.maximum(ix0, bx0)) & (np.minimum(iy1, by1) > np.maximum(iy0, by0))
+        return (np.flatnonzero(above), np.flatnonzero(below), np.flatnonzero(right), np.flatnonzero(left),
+                np.flatnonzero(over))
 
-    def _bounds(self, xyxy, d_self: float, boxes: np.ndarray, d: np.ndarray, skip: int = -1) -> np.ndarray:
-        """The box (4,) cut back to the edges of the neighbouring detections that bound its front face.
+    def _inner_f(self, xyxy) -> tuple[float, float, float, float]:
+        """The box's inner part (inner_frac of it, about its centre), unclipped float px."""
+        x0, y0, x1, y1 = xyxy
+        cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, self.inner_frac * (x1 - x0) / 2, self.inner_frac * (y1 - y0) / 2
+        return cx - hw, cy - hh, cx + hw, cy + hh
+
+    def _bounds(self, xyxy, d_self: float, boxes: np.ndarray, d: np.ndarray, skip: int = -1) -> tuple[np.ndarray, bool]:
+        """The box (4,) cut back to the edges of the neighbouring detections that bound its front face, and
+        whether another detection, not behind it, still covers much of what is left (`cover_frac` of the
+        inner part): the match is then as likely the other's front as this one's (a carton in front of
+        it), and the face is rejected as occluded.
 
         The faces that go back from the front (a top face seen from above, a side face) recede toward the
         image centre, so a carton's visible box reaches over its neighbours on the centre's side: over the
@@ -315,11 +328,11 @@ class Locator:
         """
         out = np.asarray(xyxy, np.float64).copy()
         if np.isnan(d_self):
-            return out
+            return out, False
         z_self = self.depth_at(d_self)
         x0, y0, x1, y1 = out
         ok = lambda j: j != skip and np.isfinite(d[j]) and self.depth_at(d[j]) <= z_self + self.above_behind_m  # noqa: E731
-        above, below, right, left = self._bounding(out, boxes)
+        above, below, right, left, _ = self._bounding(out, boxes)
         cut = self.extent.max_cut
         for j in filter(ok, above):
             out[1] = max(out[1], min(float(boxes[j, 3]), y0 + cut * (y1 - y0)))
@@ -329,16 +342,24 @@ class Locator:
             out[2] = min(out[2], max(float(boxes[j, 0]), x1 - cut * (x1 - x0)))
         for j in filter(ok, left):
             out[0] = max(out[0], min(float(boxes[j, 2]), x0 + cut * (x1 - x0)))
-        return out
+        ix0, iy0, ix1, iy1 = self._inner_f(out)
+        covered = False
+        for j in filter(ok, self._bounding(out, boxes)[4]):
+            bx0, by0, bx1, by1 = boxes[j]
+            share = (min(ix1, bx1) - max(ix0, bx0)) * (min(iy1, by1) - max(iy0, by0)) / ((ix1 - ix0) * (iy1 - iy0))
+            covered = covered or share > self.cover_frac
+        return out, covered
 
     def depth_at(self, d_px: float) -> float:
         """The depth (m) of a rectified disparity d_px."""
         Q = self._Q
         return float(Q[2, 3] / (Q[3, 2] * d_px + Q[3, 3]))
 
-    def _refine_box(self, pair: "_Pair", xyxy, coarse: _Match, bounded: np.ndarray | None = None) -> _Match:
+    def _refine_box(self, pair: "_Pair", xyxy, coarse: _Match,
+                    bounded: tuple[np.ndarray, bool] | None = None) -> _Match:
         """Sub-pixel plane, narrowing to the front face, the plane again on it, and the occlusion test;
-        bounded (4,): the box cut back by the neighbouring detections (`_bounds`), where the narrowing starts."""
+        bounded: the box (4,) cut back by the neighbouring detections, where the narrowing starts, and
+        whether another detection covers it (`_bounds`)."""
         h, w = pair.shape
         if coarse.reason in ("too-small", "outside-image", "cut-off"):
             return coarse  # the box itself is unusable
@@ -363,6 +384,9 @@ class Locator:
                     best = outline
         if best.reason != "ok" or not self.narrow:
             return _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct)
+        if bounded is not None and bounded[1]:
+            return _Match(_NO_PLANE, best.confidence, "occluded", np.asarray(xyxy, np.float64), True, best.distinct)
+        bounded = None if bounded is None else bounded[0]
         if bounded is not None and np.abs(bounded - np.asarray(xyxy, np.float64)).max() > 0.25:
             # Neighbours bound the face: narrow inside the box they leave. The plane is about the box
             # centre, so it moves with it.
