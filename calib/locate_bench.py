@@ -181,12 +181,13 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
 
 
 def _loop_cpu_ms(locator, left_rect, right_rect, dets6) -> float:
-    """CPU ms of the loop's locate work on one frame: coarse for every box, then one full refine."""
+    """CPU ms of the loop's locate work on one frame: coarse for every box, then one full refine (with the
+    frame's detections as its neighbours, as the edge loop passes them)."""
     c0 = time.process_time()
     coarse = locator.locate(left_rect, right_rect, dets6, refine=False)
     first = np.flatnonzero(coarse.ok)
     if len(first):
-        locator.refine_one(left_rect, right_rect, dets6[first[0]])
+        locator.refine_one(left_rect, right_rect, dets6[first[0]], neighbours=dets6)
     return (time.process_time() - c0) * 1e3
 
 

@@ -152,6 +152,59 @@ def test_a_carton_whose_face_a_nearer_surface_bounds_is_rejected_as_occluded():
     assert np.isnan(located.xyz_world_m[0]).all()
 
 
+def _labelled_dets(sample):
+    """The sim's visible boxes of a scene's labelled cartons as detections (M, 6), and their truths."""
+    labelled = [t for t in sample.truth if not t.left.ignore]
+    return _dets([t.left.xyxy_px for t in labelled]), labelled
+
+
+@pytest.mark.parametrize("seed, carton_id, side", [(1036, 4, "top and right"), (1036, 6, "top"), (1022, 5, "right"),
+                                                    (1005, 33, "left")])
+def test_neighbouring_detections_bound_a_box_that_reaches_over_them(seed, carton_id, side):
+    """A top face seen beside a narrower carton above, and its back edge over the next carton in the row, take
+    the visible box over fronts at the face's own depth, which the stereo cannot separate: the detections of
+    those cartons bound it."""
+    sample, truth, face = _sim_carton(seed, carton_id)
+    dets, _labelled = _labelled_dets(sample)
+    box = truth.left.xyxy_px
+    assert np.abs(box - face).max() > 25  # the box reaches well past the front face (on the named side)
+    locator = Locator(CAL, min_confidence=0.7)
+    located = locator.refine_one(sample.left, sample.right, box, neighbours=dets)
+    assert located.ok[0], located.reason
+    np.testing.assert_array_less(np.abs(located.face_xyxy_px[0] - face), 3.0)  # every side within 3 px
+    err_mm = np.linalg.norm(located.xyz_world_m[0] - truth.face_centre_world_m) * 1e3
+    alone = locator.refine_one(sample.left, sample.right, box)
+    alone_mm = np.linalg.norm(alone.xyz_world_m[0] - truth.face_centre_world_m) * 1e3
+    assert err_mm <= 12.0 and alone_mm > 20.0, (err_mm, alone_mm)
+
+
+def test_refine_one_with_the_frames_detections_matches_the_full_pass_on_a_sim_scene():
+    sample, _truth, _face = _sim_carton(1036, 4)
+    dets, _labelled = _labelled_dets(sample)
+    locator = Locator(CAL, min_confidence=0.7)
+    full = locator.locate(sample.left, sample.right, dets)
+    for i in range(len(dets)):
+        one = locator.refine_one(sample.left, sample.right, dets[i], neighbours=dets)
+        assert one.reason[0] == full.reason[i]
+        np.testing.assert_allclose(one.xyz_world_m[0], full.xyz_world_m[i], atol=1e-9)
+    # And the old call, without neighbours, still works: the stereo alone bounds the face.
+    i = int(np.flatnonzero(full.ok)[0])
+    assert locator.refine_one(sample.left, sample.right, dets[i]).refined[0]
+
+
+def test_a_face_another_detection_covers_by_half_is_rejected_as_occluded():
+    """Seed 1034, carton 7: its visible box takes in a nearer carton over half its width, and the match lands
+    on that carton's front (50 cm off) unless that carton's detection says what is in front."""
+    sample, truth, _face = _sim_carton(1034, 7)
+    dets, _labelled = _labelled_dets(sample)
+    box = truth.left.xyxy_px
+    locator = Locator(CAL, min_confidence=0.7)
+    alone = locator.refine_one(sample.left, sample.right, box)
+    assert alone.ok[0] and np.linalg.norm(alone.xyz_world_m[0] - truth.face_centre_world_m) > 0.3
+    located = locator.refine_one(sample.left, sample.right, box, neighbours=dets)
+    assert located.reason == ("occluded",) and not located.ok[0]
+
+
 def test_coarse_locates_every_box_cheaply_and_refine_one_matches_the_full_pass(planar):
     left, right, faces, boxes = planar
     locator = Locator(CAL)
