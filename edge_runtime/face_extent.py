@@ -62,8 +62,6 @@ class ExtentConfig:
     near_ncc: float = 0.7  # with at least this NCC
     near_agree: float = 0.6  # the share of the strip's lines whose best residual is the strip's (within 1)
     near_max_px: int = 48  # nearest residual the occlusion test searches (a carton 0.5 m nearer at 1.2 m: ~30)
-    side_from_rail: bool = False  # side faces' normal along the rail, not from the fitted plane's yaw
-    edge_clear_lines: int = 0  # no shading bonus where the outside band reaches the box's own edge (level lines)
 
 
 @dataclass(frozen=True)
@@ -78,18 +76,11 @@ class FaceExtent:
 class RectGeometry:
     """Planes in the left rectified frame and their disparity maps, from Q and the world's up direction."""
 
-    def __init__(self, Q: np.ndarray, up_rect: np.ndarray, rail_rect: np.ndarray | None = None):
+    def __init__(self, Q: np.ndarray, up_rect: np.ndarray):
         self.Q = np.asarray(Q, np.float64)
         # Q maps (u, v, d, 1) to (A(u, v), W(d)) with A linear in u, v and independent of d (OpenCV's Q).
         assert np.allclose(self.Q[:3, 2], 0.0), "Q's first three rows must not depend on the disparity"
         self.up = np.asarray(up_rect, np.float64) / np.linalg.norm(up_rect)
-        # The rail (world +X), made horizontal: cartons stand square to it within a degree or two, while the
-        # fitted plane's own yaw is off by several degrees on a small face; None: use the fitted plane's.
-        self.rail = None
-        if rail_rect is not None:
-            rail = np.asarray(rail_rect, np.float64)
-            rail = rail - (rail @ self.up) * self.up
-            self.rail = rail / np.linalg.norm(rail)
 
     def point(self, u, v, d) -> np.ndarray:
         """Rectified pixels and disparities (N,) -> points (N, 3) m."""
@@ -131,11 +122,8 @@ def face_extent(gl: np.ndarray, gr: np.ndarray, xyxy_px, plane, geometry: RectGe
     box = np.asarray(xyxy_px, np.float64)
     x0, y0, x1, y1 = box
     n, c = geometry.front_plane(plane, (x0 + x1) / 2, (y0 + y1) / 2)
-    if geometry.rail is not None and cfg.side_from_rail:
-        right_dir = geometry.rail.copy()  # a side face's outward normal (the right one; the left is minus)
-    else:
-        right_dir = np.cross(n, geometry.up)  # horizontal, in the face
-        right_dir /= np.linalg.norm(right_dir)
+    right_dir = np.cross(n, geometry.up)  # horizontal, in the face
+    right_dir /= np.linalg.norm(right_dir)
     if right_dir[0] < 0:
         right_dir = -right_dir
     s = _scale(box, cfg)
@@ -320,7 +308,7 @@ def _split(grid: _Grid, face, box, axis: str, right_dir) -> tuple[float, float]:
             # front face (they match better off the plane than on it): print inside a face has steps too.
             off_plane = ((C[None, :, j0] - np.minimum(model, other[None, :])) * (beyond & inside[None, :])).sum(axis=1)
             bonus = cfg.edge_weight * _steps(grid, axis, cand, step, (r0, r1) if axis == "cols" else (c0, c1),
-                                             cfg.edge_cap, clear=cfg.edge_clear_lines)
+                                             cfg.edge_cap)
             n_beyond = (beyond & inside[None, :]).sum(axis=1)
             total = total - np.where(off_plane > -cfg.edge_front_tolerance * n_beyond, bonus, 0.0)
         best = int(np.argmin(total))
@@ -328,8 +316,7 @@ def _split(grid: _Grid, face, box, axis: str, right_dir) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def _steps(grid: _Grid, axis: str, cand: np.ndarray, step: float, span: tuple[int, int], cap: float,
-           clear: int = 0) -> np.ndarray:
+def _steps(grid: _Grid, axis: str, cand: np.ndarray, step: float, span: tuple[int, int], cap: float) -> np.ndarray:
     """Shading step at each crease candidate (K,): |median inside - median outside| of 3-line bands over
     the lines `span` (level indices across the axis), in units of the face's own spread; 0 at the box edge."""
     a, b = span
@@ -346,9 +333,6 @@ def _steps(grid: _Grid, axis: str, cand: np.ndarray, step: float, span: tuple[in
         inside, outside = med3[j + 1], med3[j + 4]
     out = np.minimum(np.abs(inside - outside) / spread, cap)
     out[0] = 0.0
-    # The box's own edge (the carton against what is behind it) always steps: a crease whose outside band
-    # reaches past it gets no bonus.
-    out[np.abs(cand - cand[0]) < clear * grid.s] = 0.0
     return out
 
 

@@ -121,8 +121,7 @@ class Locator:
         self._R_cam_rect = calibration.rect_to_cam
         self._T_world_cam = calibration.T_world_cam
         up_rect = (self._T_world_cam[:3, :3] @ self._R_cam_rect).T @ np.array([0.0, 0.0, 1.0])  # world +Z
-        rail_rect = (self._T_world_cam[:3, :3] @ self._R_cam_rect).T @ np.array([1.0, 0.0, 0.0])  # world +X
-        self._geometry = RectGeometry(Q, up_rect, rail_rect)
+        self._geometry = RectGeometry(Q, up_rect)
         # Q maps (u, v, d, 1) to homogeneous XYZW: Z = Q[2,3] / (Q[3,2] d + Q[3,3]); invert for the d range.
         self.d_min_px = max(1.0, self.disparity_at(z_range_m[1]))
         self.d_max_px = self.disparity_at(z_range_m[0])
