@@ -9,8 +9,10 @@ Two depths of work per detection:
            about a pixel, the box centre as the face centre. Cheap (crops only, no whole-image work), and
            enough for the planner's row and travel-plane logic.
   refined  (`refine=True`, or `refine_one` for the one carton about to be picked) the full sub-pixel
-           plane fit, the front face narrowed inside the box (edge_runtime.face_extent), the plane fitted
-           again on the narrowed face, and the occlusion test. The pick uses this.
+           plane fit, the box cut back by the neighbouring detections that bound its front face (`_bounds`:
+           the frame's other boxes; refine_one takes them as `neighbours=`), the front face narrowed inside
+           that (edge_runtime.face_extent), the plane fitted again on the narrowed face, and the occlusion
+           test. The pick uses this.
 
 Per-box matching (method "box", the default). A carton's front face is a plane, so its disparity is one
 number plus a small tilt. For each box:
@@ -32,12 +34,13 @@ Dense disparity (method "sgbm") runs cv2.StereoSGBM on a downscaled pair and fit
 disparities inside each box: kept for comparison, `coldpick calib locate-bench` measures both (the
 narrowing runs on its plane too).
 A box that reaches the image border is rejected ("cut-off"): the face may go on outside the frame. A face
-whose side is bounded by a nearer surface is rejected ("occluded"): its extent, so its centre, is unknown.
+whose side is bounded by a nearer surface, or whose inner part another detection (not behind it) still
+covers by half, is rejected ("occluded"): its extent, so its centre, is unknown.
 
     locator = Locator(calibration)
     located = locator.locate(left_rect, right_rect, dets)     # located.xyz_world_m[located.ok]
     cheap = locator.locate(left_rect, right_rect, dets, refine=False)
-    one = locator.refine_one(left_rect, right_rect, dets[i])  # a Located of one row
+    one = locator.refine_one(left_rect, right_rect, dets[i], neighbours=dets)  # a Located of one row
 """
 
 from __future__ import annotations
