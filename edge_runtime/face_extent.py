@@ -48,9 +48,12 @@ class ExtentConfig:
     other_min_px: int = 2  # 'other surface' means a residual at least this far from the plane
     min_gain: float = 0.5  # summed cost a crease must save over 'no crease'
     max_cut: float = 0.6  # a crease lies in the outer part of the box: at most this fraction from a side
+    min_keep: float = 0.35  # and the two of an axis leave at least this fraction of it (see _kept_span)
     margin_px: int = 8  # rows and columns read around the box (level px)
     strip_px: tuple[int, int] = (2, 14)  # the occlusion test's strip: this far beyond a side, full-res px
     edge_weight: float = 3.0  # weight of the shading step at a crease (two faces of one carton are lit apart)
+    edge_cap: float = 2.0  # the step counts up to this (in the face's spread): the box's own edge, the carton
+    # against what is behind it, steps far more than a crease and would hold a crease next to it
     edge_front_tolerance: float = 0.05  # per line: how front-like the lines beyond a crease may match
     passes: int = 2  # columns, rows, and columns again when the rows moved a lot
     work_area_px: int = 6000  # a larger box is downscaled 2x or 4x to about this many pixels
@@ -135,14 +138,21 @@ def face_extent(gl: np.ndarray, gr: np.ndarray, xyxy_px, plane, geometry: RectGe
     r1, c1 = r0 + (r1 - r0) // s * s, c0 + (c1 - c0) // s * s
     grid = _Grid(gl[r0:r1, c0:c1], gr[r0:r1, c0:c1], r0, c0, s, geometry, n, c, cfg)
     face = box.copy()
-    face[0], face[2] = _split(grid, face, box, "cols", right_dir)
-    face[1], face[3] = _split(grid, face, box, "rows", right_dir)
+    face[0], face[2] = _kept_span(_split(grid, face, box, "cols", right_dir), box[0], box[2], cfg)
+    face[1], face[3] = _kept_span(_split(grid, face, box, "rows", right_dir), box[1], box[3], cfg)
     if cfg.passes > 1 and (face[1] - box[1] > 0.2 * (box[3] - box[1]) or box[3] - face[3] > 0.2 * (box[3] - box[1])):
         # A large top (or bottom) face took in much of the rows the columns were judged on: once more.
-        face[0], face[2] = _split(grid, face, box, "cols", right_dir)
+        face[0], face[2] = _kept_span(_split(grid, face, box, "cols", right_dir), box[0], box[2], cfg)
     narrowed = tuple(side for k, side in enumerate(SIDES) if abs(face[k] - box[k]) > 0.25)
     occluded = tuple(side for k, side in enumerate(SIDES) if side not in narrowed and _nearer_beyond(grid, face, k, right_dir))
     return FaceExtent(face, narrowed, occluded)
+
+
+def _kept_span(bounds: tuple[float, float], lo: float, hi: float, cfg: ExtentConfig) -> tuple[float, float]:
+    """The two bounds of one axis, or the box's own when they leave less than min_keep of it: two deep
+    creases from both sides are a plane gone wrong (a plain face fitted a pixel off), not a face."""
+    a, b = bounds
+    return (a, b) if b - a >= cfg.min_keep * (hi - lo) else (lo, hi)
 
 
 def _scale(box, cfg: ExtentConfig) -> int:
@@ -297,7 +307,8 @@ def _split(grid: _Grid, face, box, axis: str, right_dir) -> tuple[float, float]:
             # A shading step helps place a crease only where the stereo says the lines beyond it are not the
             # front face (they match better off the plane than on it): print inside a face has steps too.
             off_plane = ((C[None, :, j0] - np.minimum(model, other[None, :])) * (beyond & inside[None, :])).sum(axis=1)
-            bonus = cfg.edge_weight * _steps(grid, axis, cand, step, (r0, r1) if axis == "cols" else (c0, c1))
+            bonus = cfg.edge_weight * _steps(grid, axis, cand, step, (r0, r1) if axis == "cols" else (c0, c1),
+                                             cfg.edge_cap)
             n_beyond = (beyond & inside[None, :]).sum(axis=1)
             total = total - np.where(off_plane > -cfg.edge_front_tolerance * n_beyond, bonus, 0.0)
         best = int(np.argmin(total))
@@ -305,7 +316,7 @@ def _split(grid: _Grid, face, box, axis: str, right_dir) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def _steps(grid: _Grid, axis: str, cand: np.ndarray, step: float, span: tuple[int, int], cap: float = 10.0) -> np.ndarray:
+def _steps(grid: _Grid, axis: str, cand: np.ndarray, step: float, span: tuple[int, int], cap: float) -> np.ndarray:
     """Shading step at each crease candidate (K,): |median inside - median outside| of 3-line bands over
     the lines `span` (level indices across the axis), in units of the face's own spread; 0 at the box edge."""
     a, b = span

@@ -9,8 +9,10 @@ Two depths of work per detection:
            about a pixel, the box centre as the face centre. Cheap (crops only, no whole-image work), and
            enough for the planner's row and travel-plane logic.
   refined  (`refine=True`, or `refine_one` for the one carton about to be picked) the full sub-pixel
-           plane fit, the front face narrowed inside the box (edge_runtime.face_extent), the plane fitted
-           again on the narrowed face, and the occlusion test. The pick uses this.
+           plane fit, the box cut back by the neighbouring detections that bound its front face (`_bounds`:
+           the frame's other boxes; refine_one takes them as `neighbours=`), the front face narrowed inside
+           that (edge_runtime.face_extent), the plane fitted again on the narrowed face, and the occlusion
+           test. The pick uses this.
 
 Per-box matching (method "box", the default). A carton's front face is a plane, so its disparity is one
 number plus a small tilt. For each box:
@@ -32,12 +34,13 @@ Dense disparity (method "sgbm") runs cv2.StereoSGBM on a downscaled pair and fit
 disparities inside each box: kept for comparison, `coldpick calib locate-bench` measures both (the
 narrowing runs on its plane too).
 A box that reaches the image border is rejected ("cut-off"): the face may go on outside the frame. A face
-whose side is bounded by a nearer surface is rejected ("occluded"): its extent, so its centre, is unknown.
+whose side is bounded by a nearer surface, or whose inner part another detection (not behind it) still
+covers by half, is rejected ("occluded"): its extent, so its centre, is unknown.
 
     locator = Locator(calibration)
     located = locator.locate(left_rect, right_rect, dets)     # located.xyz_world_m[located.ok]
     cheap = locator.locate(left_rect, right_rect, dets, refine=False)
-    one = locator.refine_one(left_rect, right_rect, dets[i])  # a Located of one row
+    one = locator.refine_one(left_rect, right_rect, dets[i], neighbours=dets)  # a Located of one row
 """
 
 from __future__ import annotations
@@ -97,7 +100,9 @@ class Locator:
     def __init__(self, calibration: Calibration, method: str = "box", *, z_range_m: tuple[float, float] = (0.5, 4.0),
                  inner_frac: float = 0.7, outline_frac: float = 0.08, min_confidence: float = 0.5,
                  coarse_area_px: int = 3000, sgbm_scale: float = 0.5, narrow: bool = True,
-                 extent: ExtentConfig = ExtentConfig(), max_refine_shift_px: float = 0.25):
+                 extent: ExtentConfig = ExtentConfig(), max_refine_shift_px: float = 0.25,
+                 above_overlap: float = 0.5, above_inside: float = 0.5, above_behind_m: float = 0.05,
+                 beside_overlap: float = 0.5, cover_frac: float = 0.5):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -111,6 +116,8 @@ class Locator:
         self.sgbm_scale = sgbm_scale
         self.narrow = narrow
         self.max_refine_shift_px = max_refine_shift_px
+        self.above_overlap, self.above_inside, self.above_behind_m = above_overlap, above_inside, above_behind_m
+        self.beside_overlap, self.cover_frac = beside_overlap, cover_frac
         self.extent = extent
         Q = calibration.rect.Q
         self._Q = Q
@@ -140,15 +147,37 @@ class Locator:
         if self.method == "box":
             matches = [self._coarse_box(pair, dets[i, :4]) for i in range(m)]
             if refine:
-                matches = [self._refine_box(pair, dets[i, :4], matches[i]) for i in range(m)]
+                d = np.array([mt.plane[0] for mt in matches])
+                matches = [self._refine_box(pair, dets[i, :4], matches[i],
+                                            self._bounds(dets[i, :4], d[i], dets[:, :4], d, skip=i))
+                           for i in range(m)]
         else:
             dmap = self._dense(*pair.whole()) if m else None
             matches = [self._sgbm_box(pair, dmap, dets[i, :4], refine) for i in range(m)]
         return self._located(matches, t0)
 
-    def refine_one(self, left_rect: np.ndarray, right_rect: np.ndarray, det: np.ndarray) -> Located:
-        """The full (refined) result for one detection (>=4,) xyxy_px: a Located of one row."""
-        return self.locate(left_rect, right_rect, np.asarray(det, np.float64).reshape(1, -1), refine=True)
+    def refine_one(self, left_rect: np.ndarray, right_rect: np.ndarray, det: np.ndarray,
+                   neighbours: np.ndarray | None = None) -> Located:
+        """The full (refined) result for one detection (>=4,) xyxy_px: a Located of one row.
+
+        neighbours (N, >=4) xyxy_px: the frame's other detections (det itself may be among them). A carton
+        sitting on this one, or beside it, bounds its front face (see `_bounds`); without them only the
+        stereo does, and `locate(refine=True)` on the same detections gives the same result as passing them here.
+        """
+        det = np.asarray(det, np.float64).reshape(-1)
+        if self.method != "box" or neighbours is None or not len(neighbours):
+            return self.locate(left_rect, right_rect, det.reshape(1, -1), refine=True)
+        t0 = time.monotonic()
+        pair = _Pair(left_rect, right_rect)
+        boxes = np.asarray(neighbours, np.float64).reshape(len(neighbours), -1)[:, :4]
+        boxes = boxes[~np.all(np.abs(boxes - det[:4]) < 1e-6, axis=1)]
+        coarse = self._coarse_box(pair, det[:4])
+        near = np.unique(np.concatenate(self._bounding(det[:4], boxes)))  # over, of the unbounded box, takes in all
+        d = np.full(len(boxes), np.nan)
+        if not np.isnan(coarse.plane[0]):
+            d[near] = [self._coarse_box(pair, boxes[j]).plane[0] for j in near]  # only those that may bound it
+        bounded = self._bounds(det[:4], coarse.plane[0], boxes, d)
+        return self._located([self._refine_box(pair, det[:4], coarse, bounded)], t0)
 
     def _located(self, matches: list[_Match], t0: float) -> Located:
         m = len(matches)
@@ -243,8 +272,96 @@ class Locator:
         reason = "ok" if distinct >= 0.5 else "ambiguous"
         return _Match((d, 0.0, 0.0), float(np.clip(ncc, 0, 1) * distinct), reason, face, distinct=distinct)
 
-    def _refine_box(self, pair: "_Pair", xyxy, coarse: _Match) -> _Match:
-        """Sub-pixel plane, narrowing to the front face, the plane again on it, and the occlusion test."""
+    def _bounding(self, xyxy, boxes: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Which boxes (N, 4) may bound this one's front face: (above, below, right, left, over) index arrays.
+
+        above: a carton sitting on it, over most of its width (or the other's), mostly above it,
+        overlapping only its upper half, and with its bottom edge below the image centre's row (above it,
+        that carton's side and bottom faces recede downward and its box reaches down past its front).
+        below: the same, mirrored, for a carton this one sits on, above the image centre's row (a bottom
+        face seen from below reaches down over the front of a narrower carton underneath).
+        over: any box that overlaps this one's inner part (what the match is made on; see _bounds). right / left: a neighbour beside it across its centre row, whose
+        near edge is inside this box on that side and lies on the image centre's side of it (see _bounds).
+        """
+        x0, y0, x1, y1 = xyxy
+        none = np.zeros(0, int)
+        if not len(boxes):
+            return none, none, none
+        bx0, by0, bx1, by1 = boxes.T
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        ow = np.minimum(x1, bx1) - np.maximum(x0, bx0)
+        oh = np.minimum(y1, by1) - np.maximum(y0, by0)
+        u0, v0 = -self._Q[0, 3], -self._Q[1, 3]  # the principal point: where lines going back in depth converge
+        above = (ow > 0) & (oh > 0) & (ow >= oh) & (ow >= self.above_overlap * np.minimum(x1 - x0, bx1 - bx0)) \
+            & (oh <= self.above_inside * (by1 - by0)) & (by1 < cy) & (by0 < y0) & (by1 > v0)
+        below = (ow > 0) & (oh > 0) & (ow >= oh) & (ow >= self.above_overlap * np.minimum(x1 - x0, bx1 - bx0)) \
+            & (oh <= self.above_inside * (by1 - by0)) & (by0 > cy) & (by1 > y1) & (by0 < v0)
+        beside = (oh >= self.beside_overlap * np.minimum(y1 - y0, by1 - by0)) & (by0 < cy) & (by1 > cy)
+        right = beside & (bx0 > cx) & (bx0 < x1) & (bx0 < u0)
+        left = beside & (bx1 < cx) & (bx1 > x0) & (bx1 > u0)
+        ix0, iy0, ix1, iy1 = self._inner_f(xyxy)
+        over = (np.minimum(ix1, bx1) > np.maximum(ix0, bx0)) & (np.minimum(iy1, by1) > np.maximum(iy0, by0))
+        return (np.flatnonzero(above), np.flatnonzero(below), np.flatnonzero(right), np.flatnonzero(left),
+                np.flatnonzero(over))
+
+    def _inner_f(self, xyxy) -> tuple[float, float, float, float]:
+        """The box's inner part (inner_frac of it, about its centre), unclipped float px."""
+        x0, y0, x1, y1 = xyxy
+        cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, self.inner_frac * (x1 - x0) / 2, self.inner_frac * (y1 - y0) / 2
+        return cx - hw, cy - hh, cx + hw, cy + hh
+
+    def _bounds(self, xyxy, d_self: float, boxes: np.ndarray, d: np.ndarray, skip: int = -1) -> tuple[np.ndarray, bool]:
+        """The box (4,) cut back to the edges of the neighbouring detections that bound its front face, and
+        whether another detection, not behind it, still covers much of what is left (`cover_frac` of the
+        inner part): the match is then as likely the other's front as this one's (a carton in front of
+        it), and the face is rejected as occluded.
+
+        The faces that go back from the front (a top face seen from above, a side face) recede toward the
+        image centre, so a carton's visible box reaches over its neighbours on the centre's side: over the
+        front of the carton sitting on it (a top face seen beside a narrower or set-back one) and, along
+        its top face's back edge, over the next carton in the row. Those fronts are at (nearly) the face's
+        own depth, so the stereo cannot tell them apart, but their detections can: the bottom edge of a
+        carton above bounds the top (above the image centre, the top edge of the carton below bounds the
+        bottom), and the near edge of a neighbour on the centre's side bounds that side (the neighbour's
+        own box does not reach over this one there). On 40 sim scenes' true boxes so
+        bounded, the top face left in the box went from 11.7 to 3.1 px mean, the side from 14-17 to 7 px.
+        A detection clearly behind this face (`above_behind_m`) or of unknown depth bounds nothing: what
+        overlaps may be either carton's.
+        """
+        out = np.asarray(xyxy, np.float64).copy()
+        if np.isnan(d_self):
+            return out, False
+        z_self = self.depth_at(d_self)
+        x0, y0, x1, y1 = out
+        ok = lambda j: j != skip and np.isfinite(d[j]) and self.depth_at(d[j]) <= z_self + self.above_behind_m  # noqa: E731
+        above, below, right, left, _ = self._bounding(out, boxes)
+        cut = self.extent.max_cut
+        for j in filter(ok, above):
+            out[1] = max(out[1], min(float(boxes[j, 3]), y0 + cut * (y1 - y0)))
+        for j in filter(ok, below):
+            out[3] = min(out[3], max(float(boxes[j, 1]), y1 - cut * (y1 - y0)))
+        for j in filter(ok, right):
+            out[2] = min(out[2], max(float(boxes[j, 0]), x1 - cut * (x1 - x0)))
+        for j in filter(ok, left):
+            out[0] = max(out[0], min(float(boxes[j, 2]), x0 + cut * (x1 - x0)))
+        ix0, iy0, ix1, iy1 = self._inner_f(out)
+        covered = False
+        for j in filter(ok, self._bounding(out, boxes)[4]):
+            bx0, by0, bx1, by1 = boxes[j]
+            share = (min(ix1, bx1) - max(ix0, bx0)) * (min(iy1, by1) - max(iy0, by0)) / ((ix1 - ix0) * (iy1 - iy0))
+            covered = covered or share > self.cover_frac
+        return out, covered
+
+    def depth_at(self, d_px: float) -> float:
+        """The depth (m) of a rectified disparity d_px."""
+        Q = self._Q
+        return float(Q[2, 3] / (Q[3, 2] * d_px + Q[3, 3]))
+
+    def _refine_box(self, pair: "_Pair", xyxy, coarse: _Match,
+                    bounded: tuple[np.ndarray, bool] | None = None) -> _Match:
+        """Sub-pixel plane, narrowing to the front face, the plane again on it, and the occlusion test;
+        bounded: the box (4,) cut back by the neighbouring detections, where the narrowing starts, and
+        whether another detection covers it (`_bounds`)."""
         h, w = pair.shape
         if coarse.reason in ("too-small", "outside-image", "cut-off"):
             return coarse  # the box itself is unusable
@@ -269,6 +386,17 @@ class Locator:
                     best = outline
         if best.reason != "ok" or not self.narrow:
             return _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct)
+        if bounded is not None and bounded[1]:
+            return _Match(_NO_PLANE, best.confidence, "occluded", np.asarray(xyxy, np.float64), True, best.distinct)
+        bounded = None if bounded is None else bounded[0]
+        if bounded is not None and np.abs(bounded - np.asarray(xyxy, np.float64)).max() > 0.25:
+            # Neighbours bound the face: narrow inside the box they leave. The plane is about the box
+            # centre, so it moves with it.
+            d0, gu, gv = best.plane
+            du = (bounded[0] + bounded[2] - x0 - x1) / 2
+            dv = (bounded[1] + bounded[3] - y0 - y1) / 2
+            xyxy = bounded
+            best = _Match((d0 + gu * du + gv * dv, gu, gv), best.confidence, best.reason, xyxy, True, best.distinct)
         return self._narrowed(gl, gr, xyxy, best,
                               lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start))
 
