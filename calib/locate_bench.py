@@ -79,6 +79,7 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
     """Run the benchmark; returns a JSON-ready report (options, per-sample rows, summaries, timings)."""
     from calib.calibfile import load
     from calib.sim_rig import sim_calibration, sim_rig
+    from edge_runtime.config import load_config
     from edge_runtime.locate import Locator
     from edge_runtime.rectify import Rectifier
     from sim.effects import Conditions
@@ -98,7 +99,9 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
     rectifier = Rectifier(cal)
     locators = {m: Locator(cal, VARIANTS[m][0], z_range_m=(0.5, 4.0), min_confidence=options.min_confidence,
                            narrow=VARIANTS[m][2]) for m in options.methods}
-    loop_locator = Locator(cal, z_range_m=(0.5, 4.0), min_confidence=0.0)  # as run_cli.build_perception
+    planner = load_config().planner  # the loop's bars, as run_cli.build_perception gives them
+    loop_locator = Locator(cal, z_range_m=(0.5, 4.0), min_confidence=planner.min_confidence,
+                           coarse_min_confidence=planner.min_coarse_confidence)
     detector = None
     if "model" in options.boxes:
         from edge_runtime.detector import Detector

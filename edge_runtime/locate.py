@@ -102,7 +102,7 @@ class Locator:
                  coarse_area_px: int = 3000, sgbm_scale: float = 0.5, narrow: bool = True,
                  extent: ExtentConfig = ExtentConfig(), max_refine_shift_px: float = 0.25,
                  above_overlap: float = 0.5, above_inside: float = 0.5, above_behind_m: float = 0.05,
-                 beside_overlap: float = 0.5, cover_frac: float = 0.5):
+                 beside_overlap: float = 0.5, cover_frac: float = 0.5, coarse_min_confidence: float | None = None):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -111,6 +111,9 @@ class Locator:
         self.method = method
         self.inner_frac = inner_frac
         self.min_confidence = min_confidence
+        # A coarse match is ok from this confidence (default: min_confidence); a refined one from min_confidence,
+        # below which the refine first tries the carton's outline (the loop: planner.min_coarse_confidence).
+        self.coarse_min_confidence = min_confidence if coarse_min_confidence is None else coarse_min_confidence
         self.coarse_area_px = coarse_area_px
         self.outline_frac = outline_frac
         self.sgbm_scale = sgbm_scale
@@ -186,7 +189,8 @@ class Locator:
         faces = np.array([mt.face for mt in matches], np.float64).reshape(m, 4)
         reasons = [mt.reason for mt in matches]
         for i in range(m):
-            if reasons[i] == "ok" and conf[i] < self.min_confidence:
+            bar = self.min_confidence if matches[i].refined else self.coarse_min_confidence
+            if reasons[i] == "ok" and conf[i] < bar:
                 reasons[i] = "low-confidence"
         ok = np.array([r == "ok" for r in reasons], dtype=bool)
         plane[~ok] = np.nan

@@ -116,7 +116,7 @@ class Perception:
     def _refine(self, seen: Seen, left_rect: np.ndarray, right_rect: np.ndarray, i: int):
         """Refine detection i of this frame in place; (xyz_world_m (3,), confidence, ok) for the planner."""
         t = time.monotonic()
-        one = self.locator.refine_one(left_rect, right_rect, seen.dets[i])
+        one = self.locator.refine_one(left_rect, right_rect, seen.dets[i], neighbours=seen.dets)
         seen.xyz_world_m[i], seen.confidence[i], seen.ok[i] = one.xyz_world_m[0], one.confidence[0], one.ok[0]
         seen.refined[i] = True
         seen.reason = seen.reason[:i] + (one.reason[0],) + seen.reason[i + 1:]

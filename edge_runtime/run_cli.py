@@ -143,6 +143,7 @@ def build_perception(config: Config) -> Perception:
     # gives up with "low-confidence". With 0.0 here the loop never took that fallback, so it ran another
     # locator than the one measured, and the plain-faced top cartons of `make run` stayed below the bar.
     locator = Locator(calibration, method=config.stereo.method, min_confidence=config.planner.min_confidence,
+                      coarse_min_confidence=config.planner.min_coarse_confidence,
                       z_range_m=(config.stereo.z_near_m, config.stereo.z_far_m))
     return Perception(Rectifier(calibration), detector, locator, config.model)
 
