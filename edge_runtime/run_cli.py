@@ -228,7 +228,9 @@ def print_summary(s: dict[str, Any]) -> None:
         f"  localization error vs truth: mean {fmt(loc['mean'], ' mm')}, p95 {fmt(loc['p95'], ' mm')} "
         f"over {loc['n']} located faces; picked cartons: mean {fmt(pick['mean'], ' mm')} (n={pick['n']})",
         "  stage ms p50/p95: " + ", ".join(
-            f"{k} {fmt(v['p50'])}/{fmt(v['p95'])}" for k, v in s["stage_ms"].items() if k in STAGES),
+            f"{k} {fmt(v['p50'])}/{fmt(v['p95'])}" for k, v in s["stage_ms"].items() if k in STAGES)
+        + (f"; the target's refine (during the first move) {fmt(s['stage_ms']['refine']['p50'])}/"
+           f"{fmt(s['stage_ms']['refine']['p95'])}" if "refine" in s["stage_ms"] else ""),
         f"  end-to-end ms (capture to decision): p50 {fmt(s['e2e_ms']['p50'])}, p95 {fmt(s['e2e_ms']['p95'])}, "
         f"p99 {fmt(s['e2e_ms']['p99'])}; pick cycle s p50 {fmt(s['cycle_s']['p50'])}",
         f"  frames: {s['frames']} processed, {s['dropped_frames']} dropped (superseded {cap.get('superseded', 0)}, "
@@ -239,6 +241,9 @@ def print_summary(s: dict[str, Any]) -> None:
         f"straddling boxes {c['covered_dets']}, "
         f"outside the envelope {c['outside_envelope']}, grasp retries {c['grasp_retries']}, "
         f"skipped cartons {c['skipped_cartons']}, gripped another carton than aimed at {c['wrong_carton']}",
+        f"  planner: {c['blocked_cartons']} sure cartons left alone under another detection in their column, "
+        f"{c['retargets']} picks re-aimed by the refine, {c['refine_aborts']} ended at the travel plane (the "
+        f"refine rejected every carton)",
         f"  link: {link.get('commands', 0)} commands, retransmits {link.get('retransmits', 0)}, timeouts "
         f"{link.get('timeouts', 0)}, NACKs {link.get('nacks', 0)}, CRC errors {link.get('crc_errors', 0)}, "
         f"dropped bytes {link.get('dropped_bytes', 0)}, RTT p50/p99 {fmt(link.get('rtt_p50_ms'))}/"
