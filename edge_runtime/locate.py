@@ -45,6 +45,7 @@ covers by half, is rejected ("occluded"): its extent, so its centre, is unknown.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -274,7 +275,7 @@ class Locator:
         if distinct <= 0.0:
             return _Match(_NO_PLANE, 0.0, "ambiguous", face)
         reason = "ok" if distinct >= 0.5 else "ambiguous"
-        return _Match((d, 0.0, 0.0), float(np.clip(ncc, 0, 1) * distinct), reason, face, distinct=distinct)
+        return _Match((d, 0.0, 0.0), min(max(ncc, 0.0), 1.0) * distinct, reason, face, distinct=distinct)
 
     def _bounding(self, xyxy, boxes: np.ndarray) -> tuple[np.ndarray, ...]:
         """Which boxes (N, 4) may bound this one's front face: (above, below, right, left, over) index arrays.
@@ -463,7 +464,7 @@ class Locator:
         """Downscale level (factor 2**level) at which the box's template has about coarse_area_px pixels."""
         bx0, by0, bx1, by1 = box
         area = (bx1 - bx0) * (by1 - by0)
-        return int(np.clip(np.floor(0.5 * np.log2(max(area / self.coarse_area_px, 1.0)) + 0.5), 0, 3))
+        return min(max(math.floor(0.5 * math.log2(max(area / self.coarse_area_px, 1.0)) + 0.5), 0), 3)
 
     def coarse_radius(self, box) -> int:
         """Full-resolution search radius (px) around a coarse disparity found at the box's level."""
@@ -496,7 +497,7 @@ class Locator:
         others = peaks[np.abs(peaks - k) > 2]
         c2 = float(scores[others].max()) if len(others) else float(scores.min())
         # Distinct when the runner-up is clearly lower; a repeated carton scores (nearly) the same.
-        distinct = float(np.clip((c1 - max(c2, 0.0)) / 0.15, 0.0, 1.0)) if c1 > 0 else 0.0
+        distinct = min(max((c1 - max(c2, 0.0)) / 0.15, 0.0), 1.0) if c1 > 0 else 0.0
         return float((dmax - (k + _parabola(scores, k))) * s), c1, distinct
 
     # --- dense ----------------------------------------------------------------------------------
@@ -611,8 +612,10 @@ def _cut_off(xyxy, w: float, h: float, edge_px: float = 1.0) -> bool:
 
 def _clip_box(box, w: int, h: int) -> tuple[int, int, int, int] | None:
     x0, y0, x1, y1 = box
-    x0, y0 = int(np.clip(np.floor(x0), 0, w)), int(np.clip(np.floor(y0), 0, h))
-    x1, y1 = int(np.clip(np.ceil(x1), 0, w)), int(np.clip(np.ceil(y1), 0, h))
+    # Python scalars, not np.clip: this runs a few times per box on every frame, and numpy's scalar call
+    # overhead was a tenth of the coarse pass.
+    x0, y0 = min(max(math.floor(x0), 0), w), min(max(math.floor(y0), 0), h)
+    x1, y1 = min(max(math.ceil(x1), 0), w), min(max(math.ceil(y1), 0), h)
     if x1 - x0 < 6 or y1 - y0 < 6:
         return None
     return x0, y0, x1, y1
@@ -624,7 +627,7 @@ def _parabola(scores: np.ndarray, k: int) -> float:
         a, b, c = scores[k - 1], scores[k], scores[k + 1]
         denom = a - 2 * b + c
         if denom < 0:
-            return float(np.clip(0.5 * (a - c) / denom, -0.5, 0.5))
+            return float(min(max(0.5 * (a - c) / denom, -0.5), 0.5))
     return 0.0
 
 
