@@ -178,6 +178,7 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
         "timings_ms": {k: _spread(v) for k, v in timings.items() if v},
         "cpu_ms": {k: {**_spread(v), "per_detection": _spread(per_det[k])} for k, v in cpu.items() if v},
         "summary": summarize(samples, options),
+        "coarse_bars": coarse_bars(samples),
         "samples": [asdict(s) for s in samples],
     }
     return report
@@ -192,6 +193,32 @@ def _loop_cpu_ms(locator, left_rect, right_rect, dets6) -> float:
     if len(first):
         locator.refine_one(left_rect, right_rect, dets6[first[0]], neighbours=dets6)
     return (time.process_time() - c0) * 1e3
+
+
+COARSE_BARS = (0.3, 0.4, 0.5, 0.6, 0.7)
+_BOX_UNUSABLE = ("cut-off", "too-small", "outside-image")  # no bar lets these through
+
+
+def coarse_bars(samples: list[Sample]) -> list[dict]:
+    """Where to set the loop's coarse bar ([planner] min_coarse_confidence), per box source.
+
+    The loop chooses on coarse faces and refines only the one it picks, so a coarse bar that is too high
+    hides cartons that would refine fine (a plain face matches worse coarse), and one too low costs refines
+    that fail. Pairs each box's `box-coarse` confidence with its `box` (refined) result: for each bar, the
+    refined-ok boxes it keeps and the refines it wastes. Needs both methods in --methods.
+    """
+    out = []
+    for source in sorted({s.boxes for s in samples}):
+        coarse = {(s.scene_seed, s.carton_id): s for s in samples if s.boxes == source and s.method == "box-coarse"}
+        refined = {(s.scene_seed, s.carton_id): s for s in samples if s.boxes == source and s.method == "box"}
+        pairs = [(coarse[k], refined[k]) for k in coarse.keys() & refined.keys() if coarse[k].reason not in _BOX_UNUSABLE]
+        if not pairs:
+            continue
+        good = sum(r.ok for _c, r in pairs)
+        rows = [{"bar": b, "kept": sum(r.ok and c.confidence >= b for c, r in pairs),
+                 "wasted": sum((not r.ok) and c.confidence >= b for c, r in pairs)} for b in COARSE_BARS]
+        out.append({"boxes": source, "boxes_paired": len(pairs), "refine_ok": good, "bars": rows})
+    return out
 
 
 def summarize(samples: list[Sample], options: BenchOptions) -> list[dict]:
@@ -253,6 +280,9 @@ def format_report(report: dict) -> list[str]:
     if c["detections"]:
         lines.append(f"model boxes: {c['detections']} detections, {c['unmatched_detections']} matched no labelled "
                      f"carton (IoU < {MATCH_IOU})")
+    for e in report.get("coarse_bars", []):
+        lines.append(f"coarse bar ({e['boxes']} boxes, {e['boxes_paired']} usable, {e['refine_ok']} refine ok): " + ", ".join(
+            f"{r['bar']:.1f} keeps {r['kept']} wastes {r['wasted']}" for r in e["bars"]))
     t = report["timings_ms"]
     lines.append("per frame, ms (mean / p95): " + ", ".join(
         f"{k} {v['mean']:.1f} / {v['p95']:.1f}" for k, v in t.items()))

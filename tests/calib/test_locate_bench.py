@@ -25,6 +25,13 @@ def test_one_scene_report(tmp_path, capsys):
     rows = {(e["boxes"], e["band_m"]): e for e in report["summary"] if e["method"] == "box"}
     face = rows[("face", "all")]
     assert face["located"] >= 3 and face["err3d_cm"]["mean"] < 1.0
+    # The coarse-bar table pairs each box's coarse and refined result: a lower bar keeps at least as many.
+    bars = {e["boxes"]: e for e in report["coarse_bars"]}
+    assert set(bars) == {"truth", "face"} and "coarse bar (truth boxes" in text
+    for e in bars.values():
+        kept = [r["kept"] for r in e["bars"]]
+        assert kept == sorted(kept, reverse=True) and kept[0] <= e["refine_ok"] <= e["boxes_paired"]
+        assert all(r["kept"] + r["wasted"] <= e["boxes_paired"] for r in e["bars"])
     # Each sample's error is measured against the sim's truth: located ones have one, the others none.
     for s in report["samples"]:
         assert (s["err_world_m"] is not None and np.all(np.isfinite(s["err_world_m"]))) == s["ok"]
