@@ -33,7 +33,7 @@ import numpy as np
 from edge_runtime.capture import Capture, StereoFrame
 from edge_runtime.config import Config, load_config
 from edge_runtime.loop import Perception, plan_frame
-from edge_runtime.plan import Picker, to_um
+from edge_runtime.plan import Picker
 from firmware_protocol.errors import CommandFailed
 
 STAGES = ("capture", "rectify", "letterbox", "infer", "nms", "locate", "plan", "link")
@@ -162,8 +162,8 @@ def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dic
     try:
         if choice.target is not None:
             picker.ready_status(picker.last_status)
-            first, _what = picker.first_move(choice.target, tool)
-            seq = stages.link.move_to(*to_um(first), int(round(stages.config.planner.travel_speed_m_s * 1e6)))
+            first, what = picker.first_move(choice.target, tool)
+            seq = picker.send_move(first, stages.config.planner.travel_speed_m_s, what)
             run.moves += 1
         else:
             stages.link.get_status()

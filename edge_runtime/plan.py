@@ -292,6 +292,17 @@ class Picker:
 
         `during` runs once the move is under way (acknowledged), before waiting for it to finish.
         """
+        seq = self.send_move(xyz_world_m, speed_m_s, what)
+        if during is not None:
+            try:
+                during()
+            except BaseException:
+                self.safe_stop()  # nothing may move on unwatched
+                raise
+        self._wait_motion(seq, what)
+
+    def send_move(self, xyz_world_m: Any, speed_m_s: float, what: str) -> int:
+        """Check the point against the envelope (EnvelopeError: never sent) and send the move; its motion seq."""
         if not self.workspace.contains(xyz_world_m):
             ws = self.workspace
             raise EnvelopeError(
@@ -300,14 +311,7 @@ class Picker:
             )
         self._check_stop()
         x_um, y_um, z_um = to_um(xyz_world_m)
-        seq = self.link.move_to(x_um, y_um, z_um, int(round(speed_m_s * 1e6)))
-        if during is not None:
-            try:
-                during()
-            except BaseException:
-                self.safe_stop()  # nothing may move on unwatched
-                raise
-        self._wait_motion(seq, what)
+        return self.link.move_to(x_um, y_um, z_um, int(round(speed_m_s * 1e6)))
 
     def first_move(self, target: Target, tool_world_m: Any) -> tuple[tuple[float, float, float], str]:
         """The sequence's first point and what it is: back to the travel plane, or along it above the carton."""
