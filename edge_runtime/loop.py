@@ -453,6 +453,7 @@ class EdgeLoop:
             log.error("link fault during pick: %s", exc)
             outcome = PickOutcome(False, f"link: {exc}", 0, time.monotonic() - t0)
             self._recover_after_failure()
+        c.empty_frames = 0  # a pick was attempted: the frames without one start counting again
         target = outcome.target or target
         ids, faces_world_m = truth_faces(truth)
         truth_known = truth is not None

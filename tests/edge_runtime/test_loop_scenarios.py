@@ -7,6 +7,7 @@ URL option, the emulator's reset pin, a real SIGTERM to a real `coldpick run` pr
 beyond issue 7's acceptance list (noisy line, watchdog, e-stop, SIGINT) are marked slow: `-m slow`.
 """
 
+import dataclasses
 import json
 import os
 import signal
@@ -86,6 +87,28 @@ def test_full_pick_cycle_removes_the_picked_cartons_from_the_stack(make_loop):
     moves = [np.array([e.values[k] for k in ("x_um", "y_um", "z_um")]) / 1e6
              for e in emulator.log_entries("exec") if e.name == "MOVE_TO"]
     assert all(loop.config.workspace.contains(m) for m in moves)
+
+
+def test_empty_frames_stop_the_run_only_when_they_come_in_a_row(make_loop):
+    # The real perception, with every other frame's detections taken away: empty, pick, empty, pick, ...
+    # With planner.empty_frames_to_stop = 2 the run must reach its 3 picks; counting empty frames over the
+    # whole run instead of in a row would stop it after the second empty frame, with one pick.
+    loop, _scene, _emulator = make_loop(**{"planner.empty_frames_to_stop": 2})
+    real, calls = loop.perceive, []
+
+    def every_other_empty(frame):
+        seen = real(frame)
+        calls.append(frame.seq)
+        if len(calls) % 2:
+            return dataclasses.replace(seen, dets=np.zeros((0, 6)), xyz_world_m=np.zeros((0, 3)),
+                                       confidence=np.zeros(0), ok=np.zeros(0, bool), refined=np.zeros(0, bool),
+                                       reason=(), refine=None)
+        return seen
+
+    loop.perceive = every_other_empty
+    report = loop.run(picks=3)
+    assert report.counters.picks_ok == 3, report.stop_reason
+    assert report.counters.frames == 6 and report.counters.empty_frames == 0  # the last frame picked
 
 
 @pytest.mark.slow  # beyond issue 7's acceptance list; run with -m slow
