@@ -90,8 +90,8 @@ class BlobWriter:
     """letterbox() then to_blob() in one pass into a preallocated (1, 3, H, W) input: what the Detector runs.
 
     The padding is written once per source size, and each frame only resizes into a kept buffer and scales
-    its channels into the blob's image part: 0.56 against 0.89 ms a 1280x720 frame for the two-step path,
-    with the same values (tests/edge_runtime/test_letterbox.py).
+    its channels (split into kept planes) into the blob's image part: 0.56 against 0.89 ms a 1280x720 frame
+    for the two-step path, with the same values (tests/edge_runtime/test_letterbox.py).
     """
 
     def __init__(self, shape_hw: tuple[int, int], color: tuple[int, int, int] = (114, 114, 114)):
@@ -115,8 +115,11 @@ class BlobWriter:
         else:
             cv2.resize(img_bgr, (w, h), dst=self._resized, interpolation=cv2.INTER_LINEAR)
             src = self._resized
-        for c, channel in enumerate(cv2.split(src)[::-1]):  # BGR -> RGB planes
-            np.multiply(channel, np.float32(1 / 255), out=self.blob[0, c, top:top + h, left:left + w], dtype=np.float32)
+        # Into kept planes: cv2.split allocating three 230 KB planes a frame (fresh buffers that size come
+        # from mmap, page faults and all) took 1.6 against 0.5 ms for the whole call (/tmp A/B, idle box).
+        cv2.split(src, self._planes)
+        for c, plane in enumerate(self._planes[::-1]):  # BGR -> RGB
+            np.multiply(plane, np.float32(1 / 255), out=self.blob[0, c, top:top + h, left:left + w], dtype=np.float32)
         return lb
 
     def _layout(self, src_hw: tuple[int, int]) -> None:
@@ -124,6 +127,7 @@ class BlobWriter:
         for c, value in enumerate(self.color[::-1]):  # the border, RGB planes, as to_blob scales it
             self.blob[0, c] = np.float32(value) * np.float32(1 / 255)
         self._resized = np.empty((new_h, new_w, 3), np.uint8)
+        self._planes = [np.empty((new_h, new_w), np.uint8) for _ in range(3)]
         self._record = Letterbox(tuple(src_hw), self.shape_hw, (new_w / src_hw[1], new_h / src_hw[0]), (left, top))
         self._src_hw = tuple(src_hw)
 

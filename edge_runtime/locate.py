@@ -149,7 +149,9 @@ class Locator:
         m = len(dets)
         pair = _Pair(left_rect, right_rect)
         if self.method == "box":
-            matches = [self._coarse_box(pair, dets[i, :4]) for i in range(m)]
+            # Python floats, not numpy rows: the coarse pass is per-box scalar work right after inference,
+            # where every numpy scalar call is paid cold.
+            matches = [self._coarse_box(pair, box) for box in dets[:, :4].tolist()]
             if refine:
                 d = np.array([mt.plane[0] for mt in matches])
                 matches = [self._refine_box(pair, dets[i, :4], matches[i],
@@ -238,8 +240,8 @@ class Locator:
 
     def _check_box(self, xyxy, w: float, h: float) -> str:
         """"ok", or why the box cannot be located at all."""
-        x0, y0, x1, y1 = xyxy
-        if not (np.all(np.isfinite(xyxy)) and x1 > x0 and y1 > y0):
+        x0, y0, x1, y1 = (float(v) for v in xyxy)
+        if not (math.isfinite(x0 + y0 + x1 + y1) and x1 > x0 and y1 > y0):
             return "too-small"
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         if cx < 0 or cx >= w or cy < 0 or cy >= h:
@@ -491,11 +493,12 @@ class Locator:
         template = pair.crop(0, ty0 * s, ty1 * s, tx0 * s, tx1 * s, s)
         strip = pair.crop(1, ty0 * s, ty1 * s, (tx0 - dmax) * s, (tx1 - dmin) * s, s)
         scores = cv2.matchTemplate(strip, template, cv2.TM_CCOEFF_NORMED).ravel()  # index k -> d = dmax - k
-        k = int(np.argmax(scores))
+        k = int(scores.argmax())
         c1 = float(scores[k])
-        peaks = np.nonzero((scores[1:-1] >= scores[:-2]) & (scores[1:-1] >= scores[2:]))[0] + 1
-        others = peaks[np.abs(peaks - k) > 2]
-        c2 = float(scores[others].max()) if len(others) else float(scores.min())
+        inner = scores[1:-1]
+        peak = (inner >= scores[:-2]) & (inner >= scores[2:])  # local maxima, index i -> score i + 1
+        peak[max(k - 3, 0):k + 2] = False  # not the best peak's own shoulders (|i - k| <= 2)
+        c2 = float(inner.max(where=peak, initial=-np.inf)) if peak.any() else float(scores.min())
         # Distinct when the runner-up is clearly lower; a repeated carton scores (nearly) the same.
         distinct = min(max((c1 - max(c2, 0.0)) / 0.15, 0.0), 1.0) if c1 > 0 else 0.0
         return float((dmax - (k + _parabola(scores, k))) * s), c1, distinct
@@ -570,10 +573,12 @@ class _Pair:
 
     def crop(self, eye: int, r0: int, r1: int, c0: int, c1: int, s: int) -> np.ndarray:
         """Grey crop [r0, r1) x [c0, c1) of one eye (0 left, 1 right), downscaled by s; inside the image."""
-        grey = _gray(self.images[eye][r0:r1, c0:c1])
+        part = self.images[eye][r0:r1, c0:c1]
         if s == 1:
-            return grey
-        return cv2.resize(grey, ((c1 - c0) // s, (r1 - r0) // s), interpolation=cv2.INTER_AREA)
+            return _gray(part)
+        # Downscaled first, then grey: both are linear, so this differs only in rounding, and cvtColor then
+        # reads s*s times fewer pixels (it was 0.5 of the coarse pass's 1.7 ms a frame, resize 0.1).
+        return _gray(cv2.resize(part, ((c1 - c0) // s, (r1 - r0) // s), interpolation=cv2.INTER_AREA))
 
     def rows(self, r0: int, r1: int) -> tuple[np.ndarray, np.ndarray]:
         """Full-size grey images (H, W) uint8 of both eyes, valid on rows [r0, r1) (clipped to the image)."""
