@@ -217,6 +217,9 @@ class Locator:
         x0, y0, x1, y1 = (xyxy_px[:, k] for k in range(4))
         uc, vc = (x0 + x1) / 2, (y0 + y1) / 2
         d0, gu, gv = plane[:, 0], plane[:, 1], plane[:, 2]
+        if not (np.nanmax(np.abs(plane[:, 1:]), initial=0.0) > 0):
+            # Flat planes (the coarse pass; NaN rows are not located): the box centre's point, in 1 call of 4.
+            return self.to_rect(np.column_stack([uc, vc]), d0) @ self._R_cam_rect.T
 
         def point(u, v):  # the face plane's point on the ray through rectified pixel (u, v)
             return self.to_rect(np.column_stack([u, v]), d0 + gu * (u - uc) + gv * (v - vc))

@@ -217,3 +217,15 @@ def test_coarse_locates_every_box_cheaply_and_refine_one_matches_the_full_pass(p
     one = locator.refine_one(left, right, _dets(boxes)[1])
     np.testing.assert_allclose(one.xyz_world_m[0], full.xyz_world_m[1], atol=1e-9)
     assert one.reason[0] == full.reason[1] == "ok"
+
+
+def test_flat_planes_take_the_box_centre_as_the_general_formula_does():
+    # face_centre's shortcut for flat planes (every coarse face) must give what the four-ray formula gives;
+    # a tilt of 1e-12 px/px forces the formula.
+    locator = Locator(sim_calibration(sim_rig("zed2i")))
+    boxes = np.array([[400.0, 200.0, 520.0, 290.0], [700.0, 420.0, 820.0, 530.0], [10.0, 10.0, 50.0, 40.0]])
+    flat = np.array([[40.0, 0.0, 0.0], [36.5, 0.0, 0.0], [np.nan, np.nan, np.nan]])
+    tilted = flat + np.array([0.0, 1e-12, 0.0])
+    a, b = locator.face_centre(boxes, flat), locator.face_centre(boxes, tilted)
+    np.testing.assert_allclose(a[:2], b[:2], atol=1e-9)
+    assert np.isnan(a[2]).all() and np.isfinite(a[:2]).all()
