@@ -241,7 +241,8 @@ def print_summary(s: dict[str, Any]) -> None:
         f"straddling boxes {c['covered_dets']}, "
         f"outside the envelope {c['outside_envelope']}, grasp retries {c['grasp_retries']}, "
         f"skipped cartons {c['skipped_cartons']}, gripped another carton than aimed at {c['wrong_carton']}",
-        f"  planner: {c['blocked_cartons']} sure cartons left alone under another detection in their column, "
+        f"  planner: {c['blocked_cartons']} sure cartons left alone under another detection in their column "
+        f"(summed over frames, as detections are), "
         f"{c['retargets']} picks re-aimed by the refine, {c['refine_aborts']} ended at the travel plane (the "
         f"refine rejected every carton)",
         f"  link: {link.get('commands', 0)} commands, retransmits {link.get('retransmits', 0)}, timeouts "
