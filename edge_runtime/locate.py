@@ -103,7 +103,8 @@ class Locator:
                  coarse_area_px: int = 3000, sgbm_scale: float = 0.5, narrow: bool = True,
                  extent: ExtentConfig = ExtentConfig(), max_refine_shift_px: float = 0.25,
                  above_overlap: float = 0.5, above_inside: float = 0.5, above_behind_m: float = 0.05,
-                 beside_overlap: float = 0.5, cover_frac: float = 0.5, coarse_min_confidence: float | None = None):
+                 beside_overlap: float = 0.5, cover_frac: float = 0.5, coarse_min_confidence: float | None = None,
+                 blend_px: float = 0.5, blend_min_confidence: float = 0.5):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -120,6 +121,7 @@ class Locator:
         self.sgbm_scale = sgbm_scale
         self.narrow = narrow
         self.max_refine_shift_px = max_refine_shift_px
+        self.blend_px, self.blend_min_confidence = blend_px, blend_min_confidence
         self.above_overlap, self.above_inside, self.above_behind_m = above_overlap, above_inside, above_behind_m
         self.beside_overlap, self.cover_frac = beside_overlap, cover_frac
         self.extent = extent
@@ -390,7 +392,7 @@ class Locator:
                 if outline.confidence > best.confidence:
                     best = outline
         if best.reason != "ok" or not self.narrow:
-            return _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct)
+            return self._blended(pair, _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct))
         if bounded is not None and bounded[1]:
             return _Match(_NO_PLANE, best.confidence, "occluded", np.asarray(xyxy, np.float64), True, best.distinct)
         bounded = None if bounded is None else bounded[0]
@@ -402,8 +404,38 @@ class Locator:
             dv = (bounded[1] + bounded[3] - y0 - y1) / 2
             xyxy = bounded
             best = _Match((d0 + gu * du + gv * dv, gu, gv), best.confidence, best.reason, xyxy, True, best.distinct)
-        return self._narrowed(gl, gr, xyxy, best,
-                              lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start))
+        return self._blended(pair, self._narrowed(
+            gl, gr, xyxy, best, lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start)))
+
+    def _blended(self, pair: "_Pair", fine: _Match) -> _Match:
+        """The refined plane with its centre disparity averaged with the coarse search's on the final face.
+
+        The coarse NCC (a downscaled template, a parabola peak) and the full-resolution plane fit err
+        largely apart, and the coarse one by more the further its template is downscaled. On the
+        front-face boxes of sim scenes 1000-1039 (217 faces fitted on their inner part), depth error at
+        the face centre, cm mean, coarse / fine: 0.30 / 0.41 at level 0 (72 faces), 0.39 / 0.29 at level
+        1 (131), 0.58 / 0.09 at level 2 (14). The coarse sub-pixel step is taken on a grid 2**level px
+        wide, so its weight is that of a variance 4**level times the fine fit's: 1/2, 1/5, 1/17. Where
+        the two disagree by more than blend_px the coarse one is kept, as `_kept` does for the first fit
+        (the fine fit's tail: stretch film, condensation). A coarse search that finds no clear match on
+        the face (below blend_min_confidence: a plain face, a narrowed strip) or one further off than the
+        fine fit's own 3 px leash is another match, not a second estimate, and leaves the fine plane as
+        it is (seed 1011 carton 21: 0.23, 16 px off).
+        """
+        if fine.reason != "ok" or self.blend_px <= 0:
+            return fine
+        h, w = pair.shape
+        inner = self._inner(fine.face, self.inner_frac, w, h)
+        if inner is None:
+            return fine
+        coarse = self._coarse_match(pair, inner, fine.face)
+        d0, gu, gv = fine.plane
+        dc = coarse.plane[0]
+        if coarse.reason != "ok" or coarse.confidence < self.blend_min_confidence or abs(dc - d0) > 3.0:
+            return fine
+        w_coarse = 1.0 / (1.0 + 4.0 ** self._level(inner))
+        d0 = dc if abs(dc - d0) > self.blend_px else w_coarse * dc + (1.0 - w_coarse) * d0
+        return _Match((d0, gu, gv), fine.confidence, fine.reason, fine.face, True, fine.distinct)
 
     def _kept(self, fit: _Match, coarse: _Match) -> _Match:
         """The sub-pixel fit, or the coarse disparity when the fit left the coarse peak.
@@ -450,7 +482,11 @@ class Locator:
         if d_int is None:
             return _Match(_NO_PLANE, 0.0, "out-of-range", face)
         centre = ((face[0] + face[2]) / 2, (face[1] + face[3]) / 2)
-        refined = _refine_plane(gl, gr, region, centre, d_int)
+        # The outline fallback's region takes in a margin around the carton (what lies behind it, at other
+        # disparities): its fit uses the pixels inside the box only. On the front-face boxes of sim scenes
+        # 1000-1039 the outline fits' depth error went from 1.73 to 1.18 cm mean (21 and 22 faces located).
+        inside = face if region[0] < face[0] - 1 or region[2] > face[2] + 1 else None
+        refined = _refine_plane(gl, gr, region, centre, d_int, select_px=inside)
         if refined is None:
             return _Match(_NO_PLANE, 0.0, "low-confidence", face)
         d_centre, gu, gv, ncc = refined
@@ -650,12 +686,13 @@ def _ncc_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int,
 
 
 def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float, iterations: int = 6,
-                  n_px: int = 1500) -> tuple[float, float, float, float] | None:
+                  n_px: int = 1500, select_px=None) -> tuple[float, float, float, float] | None:
     """Gauss-Newton for the face's disparity plane d(u, v) = d0 + gu (u - uc) + gv (v - vc).
 
     Uses the n_px template pixels with the strongest horizontal gradient (flat pixels carry no disparity
-    information, only noise) and the template's own gradient as the Jacobian (it equals the warped right
-    image's at convergence, and stays fixed, so each iteration is one small remap). Both sides are
+    information, only noise), inside select_px (x0, y0, x1, y1) when given, and the template's own
+    gradient as the Jacobian (it equals the warped right image's at convergence, and stays fixed, so each
+    iteration is one small remap). Both sides are
     normalized every iteration, so a gain or offset between the eyes does not bias the fit.
     Returns (d0, gu, gv, final NCC), or None if it diverged.
     """
@@ -666,8 +703,16 @@ def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float,
     c0 = max(0, int(np.floor(x0 - d_init)) - 16)
     right = gr[y0:y1, c0:x1].astype(np.float32)
     tx = cv2.Sobel(tmpl, cv2.CV_32F, 1, 0, ksize=3) / 8.0  # d/dx, grey levels per px
-    flat_tx = np.abs(tx[1:-1, 1:-1]).ravel()
-    k = min(n_px, flat_tx.size)
+    strength = np.abs(tx[1:-1, 1:-1])
+    if select_px is not None:
+        sx0, sy0, sx1, sy1 = (int(round(v)) - o for v, o in zip(select_px, (x0 + 1, y0 + 1, x0 + 1, y0 + 1)))
+        keep = np.zeros(strength.shape, bool)
+        keep[max(sy0, 0):max(sy1, 0), max(sx0, 0):max(sx1, 0)] = True
+        strength = np.where(keep, strength, -1.0)
+    flat_tx = strength.ravel()
+    k = min(n_px, flat_tx.size if select_px is None else int(np.count_nonzero(keep)))
+    if k < 8:
+        return None
     idx = np.argpartition(flat_tx, flat_tx.size - k)[flat_tx.size - k:]
     rows, cols = np.divmod(idx, tx.shape[1] - 2)
     rows, cols = rows + 1, cols + 1

@@ -217,3 +217,38 @@ def test_coarse_locates_every_box_cheaply_and_refine_one_matches_the_full_pass(p
     one = locator.refine_one(left, right, _dets(boxes)[1])
     np.testing.assert_allclose(one.xyz_world_m[0], full.xyz_world_m[1], atol=1e-9)
     assert one.reason[0] == full.reason[1] == "ok"
+
+
+def test_the_refined_depth_is_checked_against_the_coarse_search_on_the_final_face():
+    """Seed 1023, carton 8: stretch film over the face; the fine fit locks onto the film's stripes (1.4 px
+    nearer), the coarse search on the narrowed face does not, and the refined depth keeps to it."""
+    sample, truth, _face = _sim_carton(1023, 8)
+    box = truth.left.xyxy_px
+    err_mm = {}
+    for blend_px in (0.0, 0.5):
+        located = Locator(CAL, min_confidence=0.7, blend_px=blend_px).refine_one(sample.left, sample.right, box)
+        assert located.ok[0], located.reason
+        err_mm[blend_px] = abs(located.xyz_world_m[0, 1] - truth.face_centre_world_m[1]) * 1e3  # depth (world Y)
+    assert err_mm[0.5] < 10.0 and err_mm[0.0] > 30.0, err_mm
+
+
+def test_the_outline_fit_uses_the_pixels_inside_the_box_only():
+    """A plain face on a textured far wall: the outline's margin takes in the wall (disparity 0), which
+    pulls a fit over the whole region off the face's disparity."""
+    from edge_runtime.locate import _clip_box, _refine_plane
+
+    faces = [((0.0, 0.0, 1.3), 0.45, 0.35, 0.0, True), ((0.0, 0.0, 1.6), 0.45, 0.35, 0.0, True)]
+    err = {None: [], "box": []}
+    for face in faces:
+        left, right = render(RIG, [face], seed=5, noise_sigma=2.0)
+        gl, gr = left[..., 0], right[..., 0]
+        box = face_box_px(RIG, *face[:4])
+        x0, y0, x1, y1 = box
+        grown = _clip_box((x0 - 0.08 * (x1 - x0), y0 - 0.08 * (y1 - y0), x1 + 0.08 * (x1 - x0), y1 + 0.08 * (y1 - y0)),
+                          1280, 720)
+        d_true = float(RIG.disparity_px([face[0][2]])[0])
+        for select in err:
+            fit = _refine_plane(gl, gr, grown, ((x0 + x1) / 2, (y0 + y1) / 2), d_true + 0.4,
+                                select_px=None if select is None else box)
+            err[select].append(abs(fit[0] - d_true))
+    assert max(err["box"]) < 0.03 and max(err[None]) > 0.08, err
