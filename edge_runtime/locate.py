@@ -385,10 +385,12 @@ class Locator:
                                x1 + self.outline_frac * bw, y1 + self.outline_frac * bh), w, h)
             if grown is not None:
                 start = self._coarse_match(pair, grown, np.asarray(xyxy, np.float64))
-                # Checked against the inner part's coarse peak when there is one: the grown region also
-                # takes in what is around the carton.
-                outline = self._kept(self._fit(gl, gr, xyxy, grown, start), coarse if coarse.reason == "ok" else start) \
-                    if not np.isnan(start.plane[0]) else start
+                # Checked against the inner part's coarse peak when there is one. Not against the grown
+                # region's own: it takes in what is around the carton, which the fit leaves out (see
+                # _fit); on sim scenes 1000-1039 and 2000-2039 dropping that check moved no figure by more
+                # than 0.1 cm but the face-box 3D p95 (1.69 -> 1.59 cm, seeds 1000-1039).
+                fit = self._fit(gl, gr, xyxy, grown, start) if not np.isnan(start.plane[0]) else start
+                outline = self._kept(fit, coarse) if coarse.reason == "ok" else fit
                 if outline.confidence > best.confidence:
                     best = outline
         if best.reason != "ok" or not self.narrow:
