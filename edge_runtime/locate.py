@@ -410,19 +410,28 @@ class Locator:
             gl, gr, xyxy, best, lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start)))
 
     def _blended(self, pair: "_Pair", fine: _Match) -> _Match:
-        """The refined plane with its centre disparity averaged with the coarse search's on the final face.
+        """The refined plane with its centre disparity averaged with NCC matches of the final face.
 
-        The coarse NCC (a downscaled template, a parabola peak) and the full-resolution plane fit err
-        largely apart, and the coarse one by more the further its template is downscaled. On the
+        The full-resolution plane fit and the NCC searches (a template, a parabola through the peak) err
+        largely apart, and an NCC search by more the further its template is downscaled. On the
         front-face boxes of sim scenes 1000-1039 (217 faces fitted on their inner part), depth error at
-        the face centre, cm mean, coarse / fine: 0.30 / 0.41 at level 0 (72 faces), 0.39 / 0.29 at level
-        1 (131), 0.58 / 0.09 at level 2 (14). The coarse sub-pixel step is taken on a grid 2**level px
-        wide, so its weight is that of a variance 4**level times the fine fit's: 1/2, 1/5, 1/17. Where
-        the two disagree by more than blend_px the coarse one is kept, as `_kept` does for the first fit
-        (the fine fit's tail: stretch film, condensation). A coarse search that finds no clear match on
-        the face (below blend_min_confidence: a plain face, a narrowed strip) or one further off than the
-        fine fit's own 3 px leash is another match, not a second estimate, and leaves the fine plane as
-        it is (seed 1011 carton 21: 0.23, 16 px off).
+        the face centre, cm mean, coarse search / fine fit: 0.30 / 0.41 at level 0 (72 faces), 0.39 /
+        0.29 at level 1 (131), 0.58 / 0.09 at level 2 (14). The sub-pixel step of a search at level L is
+        taken on a grid 2**L px wide, so it weighs as a variance 4**L times the fine fit's: the coarse
+        search on the face's inner part (`_coarse_match`) 1, 1/4 or 1/16, and the full-resolution NCC
+        peak there (`_ncc_peak`) 1. Where the coarse search and the fine fit disagree by more than
+        blend_px * 2**L the coarse one is kept, as `_kept` does for the first fit (the fine fit's tail:
+        stretch film, condensation; within that a level-L search is only as sure as its grid: seed 1000
+        carton 6, fine 0.02 px and coarse 0.53 px off at level 2). A coarse search that finds no clear
+        match on the face (below blend_min_confidence: a plain face, a narrowed strip) or one further off
+        than the fine fit's own 3 px leash is another match, not a second estimate, and leaves the fine
+        plane as it is (seed 1011 carton 21: 0.23, 16 px off); so does a full-resolution peak more than
+        blend_px off. A template of one disparity is biased on a turned face (a planar face turned 20
+        degrees at 2.4 m, its plane spanning 1.4 px over the inner part: both searches 0.06 px off), so
+        the full-resolution peak is left out where the plane spans more than 1 px. The coarse search is
+        not: on the sim scenes a large fitted tilt is mostly a fit gone wrong, and leaving those faces to
+        the fine plane, or taking the fitted tilt out of the searches, lost most of the gain (truth boxes,
+        seeds 1000-1039: 3D p95 2.00 -> 2.19 cm).
         """
         if fine.reason != "ok" or self.blend_px <= 0:
             return fine
@@ -435,8 +444,16 @@ class Locator:
         dc = coarse.plane[0]
         if coarse.reason != "ok" or coarse.confidence < self.blend_min_confidence or abs(dc - d0) > 3.0:
             return fine
-        w_coarse = 1.0 / (1.0 + 4.0 ** self._level(inner))
-        d0 = dc if abs(dc - d0) > self.blend_px else w_coarse * dc + (1.0 - w_coarse) * d0
+        level = self._level(inner)
+        if abs(dc - d0) > self.blend_px * 2.0 ** level:
+            return _Match((dc, gu, gv), fine.confidence, fine.reason, fine.face, True, fine.distinct)
+        d_sum, w_sum = d0 + 4.0 ** -level * dc, 1.0 + 4.0 ** -level
+        gl, gr = pair.rows(inner[1], inner[3])
+        turned = abs(gu) * (inner[2] - inner[0]) + abs(gv) * (inner[3] - inner[1]) > 1.0
+        d_ncc = None if turned else _ncc_peak(gl, gr, inner, d0, 2)
+        if d_ncc is not None and abs(d_ncc - d0) <= self.blend_px:
+            d_sum, w_sum = d_sum + d_ncc, w_sum + 1.0
+        d0 = d_sum / w_sum
         return _Match((d0, gu, gv), fine.confidence, fine.reason, fine.face, True, fine.distinct)
 
     def _kept(self, fit: _Match, coarse: _Match) -> _Match:

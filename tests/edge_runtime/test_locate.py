@@ -252,3 +252,12 @@ def test_the_outline_fit_uses_the_pixels_inside_the_box_only():
                                 select_px=None if select is None else box)
             err[select].append(abs(fit[0] - d_true))
     assert max(err["box"]) < 0.03 and max(err[None]) > 0.08, err
+
+
+def test_a_coarse_search_at_a_downscaled_level_overrules_the_fine_fit_only_beyond_its_own_grid():
+    """Seed 1000, carton 6: a large face (coarse level 2, a 4 px grid); the fine fit is 0.02 px off, the
+    coarse search 0.53 px. Overruling beyond a flat 0.5 px put the depth 15 mm off."""
+    sample, truth, face = _sim_carton(1000, 6)
+    located = Locator(CAL, min_confidence=0.7).refine_one(sample.left, sample.right, face)
+    assert located.ok[0], located.reason
+    assert abs(located.xyz_world_m[0, 1] - truth.face_centre_world_m[1]) * 1e3 < 5.0
