@@ -758,7 +758,9 @@ def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float,
         r = wn - t
         ncc = 1.0 - 0.5 * float(np.mean(r * r))  # = NCC of the two normalized samples
         scale = 1.2533 * np.mean(np.abs(r)) + 1e-6  # sigma from the mean absolute residual
-        wts = np.minimum(1.0, 1.5 * scale / (np.abs(r) + 1e-12))  # Huber: glare and occluders weigh less
+        # Huber at 1.0 sigma: glare and occluders weigh less. Against 1.5, on sim scenes 1000-1039 and
+        # 2000-2039 it took 0.00-0.05 cm off the 3D mean and p95 of true and of face boxes, none worse.
+        wts = np.minimum(1.0, 1.0 * scale / (np.abs(r) + 1e-12))
         JW = J * wts[:, None]
         try:
             delta = -np.linalg.solve(JW.T @ J + 1e-6 * np.eye(3), JW.T @ r)
