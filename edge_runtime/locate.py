@@ -391,6 +391,11 @@ class Locator:
                 # than 0.1 cm but the face-box 3D p95 (1.69 -> 1.59 cm, seeds 1000-1039).
                 fit = self._fit(gl, gr, xyxy, grown, start) if not np.isnan(start.plane[0]) else start
                 outline = self._kept(fit, coarse) if coarse.reason == "ok" else fit
+                if coarse.reason == "ok" and fit.reason == "ok" and abs(fit.plane[0] - coarse.plane[0]) > 3.0:
+                    # The outline and the inner part match at different disparities (not one peak refined):
+                    # neither is the face's for sure (seed 1031 carton 14, a plain dark face: inner peak 32
+                    # px off, outline right; taking either put a face 45-65 cm off through the bar).
+                    outline = best
                 if outline.confidence > best.confidence:
                     best = outline
         if best.reason != "ok" or not self.narrow:

@@ -261,3 +261,13 @@ def test_a_coarse_search_at_a_downscaled_level_overrules_the_fine_fit_only_beyon
     located = Locator(CAL, min_confidence=0.7).refine_one(sample.left, sample.right, face)
     assert located.ok[0], located.reason
     assert abs(located.xyz_world_m[0, 1] - truth.face_centre_world_m[1]) * 1e3 < 5.0
+
+
+def test_an_outline_match_at_another_disparity_than_the_inner_part_is_not_taken():
+    """Seed 1031, carton 14: a plain dark face whose inner part matches 32 px off and whose outline matches
+    right. Two different matches: neither may carry the face through the bar (it did, 65 cm off)."""
+    sample, truth, face = _sim_carton(1031, 14)
+    for narrow in (False, True):
+        located = Locator(CAL, min_confidence=0.7, narrow=narrow).refine_one(sample.left, sample.right, face)
+        if located.ok[0]:
+            assert np.linalg.norm(located.xyz_world_m[0] - truth.face_centre_world_m) < 0.02, located.xyz_world_m
