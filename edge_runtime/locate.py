@@ -25,7 +25,10 @@ number plus a small tilt. For each box:
   4. Sub-pixel: Gauss-Newton on a plane disparity d(x, y) = d0 + a*x + b*y at full resolution, with
      per-iteration normalization (gain/offset between eyes) and Huber weights (glare, occluders). d0 is the
      disparity at the box centre, so a tilted face still gives its centre's depth.
-  5. Confidence = final NCC x distinctiveness. Below `min_confidence`, ok is False.
+  5. The plane's centre disparity averaged with NCC matches of the final face (the coarse search at its
+     level, the full-resolution peak), weighted by how fine a grid each takes its sub-pixel step on
+     (`Locator._blended`).
+  6. Confidence = final NCC x distinctiveness. Below `min_confidence`, ok is False.
 Plain faces (no print, no label in the inner part) have too little texture there: the template then grows
 to the whole box plus a margin, so the carton's own outline, tape and edges drive the match; if that is
 still weak, the detection is rejected with reason "low-texture".
