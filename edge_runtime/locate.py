@@ -25,7 +25,10 @@ number plus a small tilt. For each box:
   4. Sub-pixel: Gauss-Newton on a plane disparity d(x, y) = d0 + a*x + b*y at full resolution, with
      per-iteration normalization (gain/offset between eyes) and Huber weights (glare, occluders). d0 is the
      disparity at the box centre, so a tilted face still gives its centre's depth.
-  5. Confidence = final NCC x distinctiveness. Below `min_confidence`, ok is False.
+  5. The plane's centre disparity averaged with NCC matches of the final face (the coarse search at its
+     level, the full-resolution peak), weighted by how fine a grid each takes its sub-pixel step on
+     (`Locator._blended`).
+  6. Confidence = final NCC x distinctiveness. Below `min_confidence`, ok is False.
 Plain faces (no print, no label in the inner part) have too little texture there: the template then grows
 to the whole box plus a margin, so the carton's own outline, tape and edges drive the match; if that is
 still weak, the detection is rejected with reason "low-texture".
@@ -103,7 +106,8 @@ class Locator:
                  coarse_area_px: int = 3000, sgbm_scale: float = 0.5, narrow: bool = True,
                  extent: ExtentConfig = ExtentConfig(), max_refine_shift_px: float = 0.25,
                  above_overlap: float = 0.5, above_inside: float = 0.5, above_behind_m: float = 0.05,
-                 beside_overlap: float = 0.5, cover_frac: float = 0.5, coarse_min_confidence: float | None = None):
+                 beside_overlap: float = 0.5, cover_frac: float = 0.5, coarse_min_confidence: float | None = None,
+                 blend_px: float = 0.5, blend_min_confidence: float = 0.5):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -120,6 +124,7 @@ class Locator:
         self.sgbm_scale = sgbm_scale
         self.narrow = narrow
         self.max_refine_shift_px = max_refine_shift_px
+        self.blend_px, self.blend_min_confidence = blend_px, blend_min_confidence
         self.above_overlap, self.above_inside, self.above_behind_m = above_overlap, above_inside, above_behind_m
         self.beside_overlap, self.cover_frac = beside_overlap, cover_frac
         self.extent = extent
@@ -388,14 +393,21 @@ class Locator:
                                x1 + self.outline_frac * bw, y1 + self.outline_frac * bh), w, h)
             if grown is not None:
                 start = self._coarse_match(pair, grown, np.asarray(xyxy, np.float64))
-                # Checked against the inner part's coarse peak when there is one: the grown region also
-                # takes in what is around the carton.
-                outline = self._kept(self._fit(gl, gr, xyxy, grown, start), coarse if coarse.reason == "ok" else start) \
-                    if not np.isnan(start.plane[0]) else start
+                # Checked against the inner part's coarse peak when there is one. Not against the grown
+                # region's own: it takes in what is around the carton, which the fit leaves out (see
+                # _fit); on sim scenes 1000-1039 and 2000-2039 dropping that check moved no figure by more
+                # than 0.1 cm but the face-box 3D p95 (1.69 -> 1.59 cm, seeds 1000-1039).
+                fit = self._fit(gl, gr, xyxy, grown, start) if not np.isnan(start.plane[0]) else start
+                outline = self._kept(fit, coarse) if coarse.reason == "ok" else fit
+                if coarse.reason == "ok" and fit.reason == "ok" and abs(fit.plane[0] - coarse.plane[0]) > 3.0:
+                    # The outline and the inner part match at different disparities (not one peak refined):
+                    # neither is the face's for sure (seed 1031 carton 14, a plain dark face: inner peak 32
+                    # px off, outline right; taking either put a face 45-65 cm off through the bar).
+                    outline = best
                 if outline.confidence > best.confidence:
                     best = outline
         if best.reason != "ok" or not self.narrow:
-            return _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct)
+            return self._blended(pair, _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct))
         if bounded is not None and bounded[1]:
             return _Match(_NO_PLANE, best.confidence, "occluded", np.asarray(xyxy, np.float64), True, best.distinct)
         bounded = None if bounded is None else bounded[0]
@@ -407,8 +419,55 @@ class Locator:
             dv = (bounded[1] + bounded[3] - y0 - y1) / 2
             xyxy = bounded
             best = _Match((d0 + gu * du + gv * dv, gu, gv), best.confidence, best.reason, xyxy, True, best.distinct)
-        return self._narrowed(gl, gr, xyxy, best,
-                              lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start))
+        return self._blended(pair, self._narrowed(
+            gl, gr, xyxy, best, lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start)))
+
+    def _blended(self, pair: "_Pair", fine: _Match) -> _Match:
+        """The refined plane with its centre disparity averaged with NCC matches of the final face.
+
+        The full-resolution plane fit and the NCC searches (a template, a parabola through the peak) err
+        largely apart, and an NCC search by more the further its template is downscaled. On the
+        front-face boxes of sim scenes 1000-1039 (217 faces fitted on their inner part), depth error at
+        the face centre, cm mean, coarse search / fine fit: 0.30 / 0.41 at level 0 (72 faces), 0.39 /
+        0.29 at level 1 (131), 0.58 / 0.09 at level 2 (14). The sub-pixel step of a search at level L is
+        taken on a grid 2**L px wide, so it weighs as a variance 4**L times the fine fit's: the coarse
+        search on the face's inner part (`_coarse_match`) 1, 1/4 or 1/16, and the full-resolution NCC
+        peak there (`_ncc_peak`) 1. Where the coarse search and the fine fit disagree by more than
+        blend_px * 2**L the coarse one is kept, as `_kept` does for the first fit (the fine fit's tail:
+        stretch film, condensation; within that a level-L search is only as sure as its grid: seed 1000
+        carton 6, fine 0.02 px and coarse 0.53 px off at level 2). A coarse search that finds no clear
+        match on the face (below blend_min_confidence: a plain face, a narrowed strip) or one further off
+        than the fine fit's own 3 px leash is another match, not a second estimate, and leaves the fine
+        plane as it is (seed 1011 carton 21: 0.23, 16 px off); so does a full-resolution peak more than
+        blend_px off. A template of one disparity is biased on a turned face (a planar face turned 20
+        degrees at 2.4 m, its plane spanning 1.4 px over the inner part: both searches 0.06 px off), so
+        the full-resolution peak is left out where the plane spans more than 1 px. The coarse search is
+        not: on the sim scenes a large fitted tilt is mostly a fit gone wrong, and leaving those faces to
+        the fine plane, or taking the fitted tilt out of the searches, lost most of the gain (truth boxes,
+        seeds 1000-1039: 3D p95 2.00 -> 2.19 cm).
+        """
+        if fine.reason != "ok" or self.blend_px <= 0:
+            return fine
+        h, w = pair.shape
+        inner = self._inner(fine.face, self.inner_frac, w, h)
+        if inner is None:
+            return fine
+        coarse = self._coarse_match(pair, inner, fine.face)
+        d0, gu, gv = fine.plane
+        dc = coarse.plane[0]
+        if coarse.reason != "ok" or coarse.confidence < self.blend_min_confidence or abs(dc - d0) > 3.0:
+            return fine
+        level = self._level(inner)
+        if abs(dc - d0) > self.blend_px * 2.0 ** level:
+            return _Match((dc, gu, gv), fine.confidence, fine.reason, fine.face, True, fine.distinct)
+        d_sum, w_sum = d0 + 4.0 ** -level * dc, 1.0 + 4.0 ** -level
+        gl, gr = pair.rows(inner[1], inner[3])
+        turned = abs(gu) * (inner[2] - inner[0]) + abs(gv) * (inner[3] - inner[1]) > 1.0
+        d_ncc = None if turned else _ncc_peak(gl, gr, inner, d0, 2)
+        if d_ncc is not None and abs(d_ncc - d0) <= self.blend_px:
+            d_sum, w_sum = d_sum + d_ncc, w_sum + 1.0
+        d0 = d_sum / w_sum
+        return _Match((d0, gu, gv), fine.confidence, fine.reason, fine.face, True, fine.distinct)
 
     def _kept(self, fit: _Match, coarse: _Match) -> _Match:
         """The sub-pixel fit, or the coarse disparity when the fit left the coarse peak.
@@ -455,7 +514,11 @@ class Locator:
         if d_int is None:
             return _Match(_NO_PLANE, 0.0, "out-of-range", face)
         centre = ((face[0] + face[2]) / 2, (face[1] + face[3]) / 2)
-        refined = _refine_plane(gl, gr, region, centre, d_int)
+        # The outline fallback's region takes in a margin around the carton (what lies behind it, at other
+        # disparities): its fit uses the pixels inside the box only. On the front-face boxes of sim scenes
+        # 1000-1039 the outline fits' depth error went from 1.73 to 1.18 cm mean (21 and 22 faces located).
+        inside = face if region[0] < face[0] - 1 or region[2] > face[2] + 1 else None
+        refined = _refine_plane(gl, gr, region, centre, d_int, select_px=inside)
         if refined is None:
             return _Match(_NO_PLANE, 0.0, "low-confidence", face)
         d_centre, gu, gv, ncc = refined
@@ -658,12 +721,13 @@ def _ncc_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int,
 
 
 def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float, iterations: int = 6,
-                  n_px: int = 1500) -> tuple[float, float, float, float] | None:
+                  n_px: int = 1500, select_px=None) -> tuple[float, float, float, float] | None:
     """Gauss-Newton for the face's disparity plane d(u, v) = d0 + gu (u - uc) + gv (v - vc).
 
     Uses the n_px template pixels with the strongest horizontal gradient (flat pixels carry no disparity
-    information, only noise) and the template's own gradient as the Jacobian (it equals the warped right
-    image's at convergence, and stays fixed, so each iteration is one small remap). Both sides are
+    information, only noise), inside select_px (x0, y0, x1, y1) when given, and the template's own
+    gradient as the Jacobian (it equals the warped right image's at convergence, and stays fixed, so each
+    iteration is one small remap). Both sides are
     normalized every iteration, so a gain or offset between the eyes does not bias the fit.
     Returns (d0, gu, gv, final NCC), or None if it diverged.
     """
@@ -674,8 +738,16 @@ def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float,
     c0 = max(0, int(np.floor(x0 - d_init)) - 16)
     right = gr[y0:y1, c0:x1].astype(np.float32)
     tx = cv2.Sobel(tmpl, cv2.CV_32F, 1, 0, ksize=3) / 8.0  # d/dx, grey levels per px
-    flat_tx = np.abs(tx[1:-1, 1:-1]).ravel()
-    k = min(n_px, flat_tx.size)
+    strength = np.abs(tx[1:-1, 1:-1])
+    if select_px is not None:
+        sx0, sy0, sx1, sy1 = (int(round(v)) - o for v, o in zip(select_px, (x0 + 1, y0 + 1, x0 + 1, y0 + 1)))
+        keep = np.zeros(strength.shape, bool)
+        keep[max(sy0, 0):max(sy1, 0), max(sx0, 0):max(sx1, 0)] = True
+        strength = np.where(keep, strength, -1.0)
+    flat_tx = strength.ravel()
+    k = min(n_px, flat_tx.size if select_px is None else int(np.count_nonzero(keep)))
+    if k < 8:
+        return None
     idx = np.argpartition(flat_tx, flat_tx.size - k)[flat_tx.size - k:]
     rows, cols = np.divmod(idx, tx.shape[1] - 2)
     rows, cols = rows + 1, cols + 1
@@ -702,7 +774,9 @@ def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float,
         r = wn - t
         ncc = 1.0 - 0.5 * float(np.mean(r * r))  # = NCC of the two normalized samples
         scale = 1.2533 * np.mean(np.abs(r)) + 1e-6  # sigma from the mean absolute residual
-        wts = np.minimum(1.0, 1.5 * scale / (np.abs(r) + 1e-12))  # Huber: glare and occluders weigh less
+        # Huber at 1.0 sigma: glare and occluders weigh less. Against 1.5, on sim scenes 1000-1039 and
+        # 2000-2039 it took 0.00-0.05 cm off the 3D mean and p95 of true and of face boxes, none worse.
+        wts = np.minimum(1.0, 1.0 * scale / (np.abs(r) + 1e-12))
         JW = J * wts[:, None]
         try:
             delta = -np.linalg.solve(JW.T @ J + 1e-6 * np.eye(3), JW.T @ r)
