@@ -144,9 +144,8 @@ def _capture(capture: Capture, stages: Stages) -> tuple[StereoFrame, np.ndarray,
 def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dict, run: Run) -> float | None:
     """detect -> coarse locate -> plan -> first command for one rectified pair; returns the motion seq.
 
-    As the loop does it (the MCU status asked for ahead, Perception.on_rectified, loop.plan_frame on the
-    coarse faces, the pick's first move from Picker.first_move, sent on that status), up to that command's
-    ACK: the frame's
+    As the loop does it (Perception.on_rectified, loop.plan_frame on the coarse faces, the pick's first
+    move from Picker.first_move, sent on the status the plan read), up to that command's ACK: the frame's
     end-to-end span. Then, outside it, the refine the loop runs while that move travels (plan_frame with
     the frame's refine callback), timed as its own span.
     """
@@ -154,11 +153,9 @@ def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dic
     picker = stages.picker
     cpu = ms["cpu"]
     c_detect = time.process_time()
-    ahead: list = []  # as the loop asks: just before inference, so the round trip overlaps it
-    p.before_infer = lambda: ahead.append(picker.status_ahead())
     seen = p.on_rectified(left_rect, right_rect, {})
     c_plan, t1 = time.process_time(), time.monotonic()
-    tool = picker.tool_world_m(ahead[0])
+    tool = picker.tool_world_m()
     choice = plan_frame(seen, tool, stages.config)
     c2, t2 = time.process_time(), time.monotonic()
     seq = None

@@ -18,7 +18,6 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import onnxruntime as ort
@@ -235,19 +234,12 @@ class Detector:
         return self.session.run(None, {self.input_name: blob})[0]
 
     def detect(
-        self, img_bgr: np.ndarray, conf_thres: float = 0.25, iou_thres: float = 0.45, max_det: int = 300,
-        before_infer: Callable[[], None] | None = None,
+        self, img_bgr: np.ndarray, conf_thres: float = 0.25, iou_thres: float = 0.45, max_det: int = 300
     ) -> tuple[np.ndarray, DetectTiming]:
-        """HxWx3 uint8 BGR -> (M, 6) float32 x1, y1, x2, y2 (image px), conf, cls, and the stage timings.
-
-        `before_infer` runs just before the session does (the loop asks the MCU for its status there, so
-        the round trip overlaps inference, not the letterbox); its time counts as inference.
-        """
+        """HxWx3 uint8 BGR -> (M, 6) float32 x1, y1, x2, y2 (image px), conf, cls, and the stage timings."""
         t0 = time.monotonic()
         lb = self._writer(img_bgr)
         t1 = time.monotonic()
-        if before_infer is not None:
-            before_infer()
         raw = self.infer(self._writer.blob)
         t2 = time.monotonic()
         truncated_before = self.nms_stats.truncated

@@ -81,7 +81,6 @@ class Perception:
     def __init__(self, rectifier: Any, detector: Any, locator: Any, model_cfg: Any, refine_all: bool = False):
         self.rectifier, self.detector, self.locator, self.model_cfg = rectifier, detector, locator, model_cfg
         self.refine_all = refine_all
-        self.before_infer: Callable[[], None] | None = None  # run just before inference (EdgeLoop sets it)
 
     def __call__(self, frame: StereoFrame) -> Seen:
         """Run the stages on one frame."""
@@ -95,7 +94,7 @@ class Perception:
         """detect -> locate on an already rectified pair (the bench rectifies in its own span or thread)."""
         m = self.model_cfg
         dets, timing = self.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
-                                            max_det=m.max_det, before_infer=self.before_infer)
+                                            max_det=m.max_det)
         for name in ("letterbox", "infer", "nms"):
             stage_ms[name] = float(_timing(timing, name))
         t = time.monotonic()
@@ -291,12 +290,6 @@ class EdgeLoop:
         self.stop = stop or threading.Event()
         self.notifier = notifier
         self.picker = Picker(link, config.planner, config.workspace, self.stop, tick=self._tick)
-        # The tool is at rest while a frame is perceived, so its status round trip can overlap inference
-        # (ONNX Runtime releases the GIL): coldpick bench measured the plan stage at 1.0-1.2 ms with the
-        # round trip after perception, 0.32-0.36 ms without it.
-        self._ahead: Any = None
-        if hasattr(perception, "before_infer"):
-            perception.before_infer = self._ask_status_ahead
         self.bridge: Any = None  # console.bridge.ConsoleBridge, when the console is on
         self.control: Any = None  # console.operator.OperatorControl: mode, system switch, manual commands
         self.report = RunReport()
@@ -360,13 +353,11 @@ class EdgeLoop:
             log.warning("no frame: %s", exc)
             return None  # no watchdog ping: a camera that stays silent gets the service restarted
         capture_ms = (time.monotonic() - t_wait) * 1e3
-        self._ahead = None
-        seen = self.perceive(frame)  # a Perception asks for the MCU status ahead, just before inference
-        ran = 0
+        seen = self.perceive(frame)
         if self.bridge is not None:
-            ran = self.bridge.dispatch(self.control.handle)  # operator commands, through the same checked moves
+            self.bridge.dispatch(self.control.handle)  # operator commands, through the same checked moves
         t_plan = time.monotonic()
-        tool = self._tool_world_m(None if ran else self._ahead)  # an operator command may have moved the tool
+        tool = self._tool_world_m()
         if tool is None:  # the MCU did not answer: no pick from this frame
             choice = Choice(target=None, candidates=len(seen.dets))
         else:
@@ -587,15 +578,11 @@ class EdgeLoop:
         if self.picker.holding:
             self.picker.put_down()
 
-    def _ask_status_ahead(self) -> None:
-        self._ahead = self.picker.status_ahead()
-
-    def _tool_world_m(self, ahead: Any = None) -> np.ndarray | None:
-        """Where the tool is (3,) world m (from the status `ahead` asked for, if given); None (counted,
-        logged) when the MCU does not answer."""
+    def _tool_world_m(self) -> np.ndarray | None:
+        """Where the tool is (3,) world m; None (counted, logged) when the MCU does not answer."""
         try:
             try:
-                return self.picker.tool_world_m(ahead)
+                return self.picker.tool_world_m()
             except McuResetDetected as exc:
                 self.report.counters.mcu_resets += 1
                 log.warning("MCU reset between picks (%s); re-homing", exc)

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import logging
 import threading
-from concurrent.futures import Future, ThreadPoolExecutor
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -277,26 +276,11 @@ class Picker:
         # May the automatic sequence go on? The console's system switch and mode (EdgeLoop.attach_console).
         # Its STOP only ends the motion in flight; between motions (waiting for vacuum) the pick checks this.
         self.auto_ok: Any = lambda: True
-        self._ahead_pool: ThreadPoolExecutor | None = None  # status_ahead's worker, started on first use
 
-    def tool_world_m(self, ahead: Future | None = None) -> np.ndarray:
-        """Where the tool is now (3,) world metres, from the MCU's status: read now, or the one `ahead`
-        (status_ahead) asked for, with whatever error reading it raised (LinkTimeout, McuResetDetected)."""
-        self.last_status = self.link.get_status() if ahead is None else ahead.result()
+    def tool_world_m(self) -> np.ndarray:
+        """Where the tool is now (3,) world metres, from the MCU's status."""
+        self.last_status = self.link.get_status()
         return np.asarray(self.last_status.position_um, dtype=np.float64) / 1e6
-
-    def status_ahead(self) -> Future:
-        """Ask the MCU for its status on a worker thread now, for tool_world_m(ahead=) to collect later.
-
-        The loop asks as a frame arrives and collects after perceiving it: the round trip (GET_STATUS to
-        STATUS, 0.3-1.2 ms on the emulator's pty, more on a real serial line) then runs while ONNX Runtime
-        has released the GIL, instead of after it. Only for a tool at rest: nothing may move it in between.
-        The one command in flight rule holds (HostLink serializes commands), so a STOP or ESTOP from the
-        console waits at most for this round trip, as it would for any command.
-        """
-        if self._ahead_pool is None:
-            self._ahead_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="coldpick-status")
-        return self._ahead_pool.submit(self.link.get_status)
 
     def home(self) -> None:
         """Home all axes and wait for it."""

@@ -111,26 +111,6 @@ def test_empty_frames_stop_the_run_only_when_they_come_in_a_row(make_loop):
     assert report.counters.frames == 6 and report.counters.empty_frames == 0  # the last frame picked
 
 
-def test_each_frame_asks_for_the_mcu_status_just_before_inference_and_plans_on_it(make_loop):
-    # The tool is at rest while a frame is perceived, so its GET_STATUS round trip overlaps inference: asked
-    # for after the letterbox, collected by the planner. No second status read per frame.
-    loop, _scene, emulator = make_loop()
-    order, collected = [], []
-    ask, infer, tool_world_m = loop.picker.status_ahead, loop.perceive.detector.infer, loop.picker.tool_world_m
-    loop.picker.status_ahead = lambda: order.append("ask") or ask()
-    loop.perceive.detector.infer = lambda blob: order.append("infer") or infer(blob)
-
-    def collect(ahead=None):
-        collected.append(ahead)
-        return tool_world_m(ahead)
-
-    loop.picker.tool_world_m = collect
-    report = loop.run(frames=3)
-    assert report.counters.frames == 3
-    assert order == ["ask", "infer"] * 3
-    assert len(collected) == 3 and all(f is not None and f.done() for f in collected)
-
-
 @pytest.mark.slow  # beyond issue 7's acceptance list; run with -m slow
 def test_a_noisy_line_retransmits_but_never_runs_a_command_twice(make_loop):
     # 0.5% of bytes dropped or flipped each way: frames are lost and retransmitted, picks still succeed.

@@ -207,18 +207,6 @@ def target_for(face, picker):
     return choose(np.array([face]), tool=picker.tool_world_m()).target
 
 
-def test_a_status_asked_for_ahead_is_the_one_the_tool_position_comes_from(emu_link):
-    link, _grips, _releases = emu_link()
-    picker = Picker(link, PLANNER, WORKSPACE)
-    picker.home()
-    before = link.stats.commands
-    ahead = picker.status_ahead()
-    tool = picker.tool_world_m(ahead)
-    assert link.stats.commands == before + 1  # the GET_STATUS asked for ahead, not a second one
-    assert picker.last_status is ahead.result()
-    np.testing.assert_allclose(tool, np.asarray(ahead.result().position_um) / 1e6)
-
-
 def test_full_pick_sequence_grips_carries_and_releases(emu_link):
     link, grips, releases = emu_link(face_probe())
     picker = Picker(link, PLANNER, WORKSPACE)
