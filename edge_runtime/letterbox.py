@@ -116,7 +116,7 @@ class BlobWriter:
             cv2.resize(img_bgr, (w, h), dst=self._resized, interpolation=cv2.INTER_LINEAR)
             src = self._resized
         # Into kept planes: cv2.split allocating three 230 KB planes a frame (fresh buffers that size come
-        # from mmap, page faults and all) took 1.6 against 0.5 ms for the whole call (/tmp A/B, idle box).
+        # from mmap, page faults and all) took 1.6 against 0.5 ms for the whole call (one-off A/B, idle box).
         cv2.split(src, self._planes)
         for c, plane in enumerate(self._planes[::-1]):  # BGR -> RGB
             np.multiply(plane, np.float32(1 / 255), out=self.blob[0, c, top:top + h, left:left + w], dtype=np.float32)
