@@ -407,23 +407,25 @@ class Locator:
                 if outline.confidence > best.confidence:
                     best = outline
         if best.reason != "ok" or not self.narrow:
-            return self._blended(pair, _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct))
+            return self._blended(pair, _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct),
+                                 coarse)
         if bounded is not None and bounded[1]:
             return _Match(_NO_PLANE, best.confidence, "occluded", np.asarray(xyxy, np.float64), True, best.distinct)
         bounded = None if bounded is None else bounded[0]
         if bounded is not None and np.abs(bounded - np.asarray(xyxy, np.float64)).max() > 0.25:
             # Neighbours bound the face: narrow inside the box they leave. The plane is about the box
             # centre, so it moves with it.
-            d0, gu, gv = best.plane
-            du = (bounded[0] + bounded[2] - x0 - x1) / 2
-            dv = (bounded[1] + bounded[3] - y0 - y1) / 2
+            best = _moved(best, xyxy, bounded)
             xyxy = bounded
-            best = _Match((d0 + gu * du + gv * dv, gu, gv), best.confidence, best.reason, xyxy, True, best.distinct)
         return self._blended(pair, self._narrowed(
-            gl, gr, xyxy, best, lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start)))
+            gl, gr, xyxy, best, lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start)),
+            coarse)
 
-    def _blended(self, pair: "_Pair", fine: _Match) -> _Match:
+    def _blended(self, pair: "_Pair", fine: _Match, coarse_of_box: _Match | None = None) -> _Match:
         """The refined plane with its centre disparity averaged with NCC matches of the final face.
+
+        coarse_of_box: the coarse match of the detection's own box (`_coarse_box`), taken as the final
+        face's coarse search when the face is still that box (the same inner part, so the same match).
 
         The full-resolution plane fit and the NCC searches (a template, a parabola through the peak) err
         largely apart, and an NCC search by more the further its template is downscaled. On the
@@ -452,7 +454,8 @@ class Locator:
         inner = self._inner(fine.face, self.inner_frac, w, h)
         if inner is None:
             return fine
-        coarse = self._coarse_match(pair, inner, fine.face)
+        same_box = coarse_of_box is not None and np.array_equal(coarse_of_box.face, fine.face)
+        coarse = coarse_of_box if same_box else self._coarse_match(pair, inner, fine.face)
         d0, gu, gv = fine.plane
         dc = coarse.plane[0]
         if coarse.reason != "ok" or coarse.confidence < self.blend_min_confidence or abs(dc - d0) > 3.0:
@@ -490,11 +493,7 @@ class Locator:
         face = extent.xyxy_px
         if not extent.narrowed:
             return _Match(fit.plane, fit.confidence, fit.reason, face, True, fit.distinct)
-        # The plane about the narrowed face's centre: the first plane moved there is the starting point.
-        d0, gu, gv = fit.plane
-        du = (face[0] + face[2] - xyxy[0] - xyxy[2]) / 2
-        dv = (face[1] + face[3] - xyxy[1] - xyxy[3]) / 2
-        moved = _Match((d0 + gu * du + gv * dv, gu, gv), fit.confidence, "ok", face, True, fit.distinct)
+        moved = _moved(fit, xyxy, face)  # the first plane about the narrowed face's centre: where the refit starts
         again = refit(face, moved)
         if again.reason != "ok":
             return moved  # too little of the face left to fit alone: the first plane stands
@@ -626,6 +625,15 @@ class Locator:
         coef, *_ = np.linalg.lstsq(A, d[inlier], rcond=None)
         confidence = float(rows.size / patch.size) * float(inlier.mean())
         return _Match((float(coef[0]), float(coef[1]), float(coef[2])), confidence, "ok", face, False, 1.0)
+
+
+def _moved(fit: _Match, from_xyxy, to_xyxy) -> _Match:
+    """fit's plane taken from the centre of box from_xyxy (4,) to the centre of to_xyxy, now its face."""
+    d0, gu, gv = fit.plane
+    du = (to_xyxy[0] + to_xyxy[2] - from_xyxy[0] - from_xyxy[2]) / 2
+    dv = (to_xyxy[1] + to_xyxy[3] - from_xyxy[1] - from_xyxy[3]) / 2
+    return _Match((d0 + gu * du + gv * dv, gu, gv), fit.confidence, fit.reason, np.asarray(to_xyxy, np.float64), True,
+                  fit.distinct)
 
 
 class _Pair:
