@@ -10,7 +10,8 @@ for its ACK. End-to-end is from asking the capture for a frame to that ACK. The 
 the target's refine (the full fit and the front-face narrowing) runs after the ACK, while the move travels,
 as the loop runs it: its own span, "refine", outside end-to-end. The emulator runs its mechanics
 1000x fast, and the wait for the motion to finish is outside every timed span, so the next frame's command
-is never refused as BUSY.
+is never refused as BUSY. The span to the command written (HostLink.last_write_s, before the ACK's wait) is
+kept too: the issue's stage list ends at the link write, and the ACK is the MCU's round trip on top.
 
 With `overlap`, a second thread captures and rectifies frame k+1 while the main thread runs frame k; the
 latency of a frame then also counts the time it waited for the main thread.
@@ -138,6 +139,9 @@ class Run:
 
     stage_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
     e2e_ms: list[float] = field(default_factory=list)
+    # From asking for the frame to the frame's command written to the port (HostLink.last_write_s): the
+    # end-to-end span less the wait for the MCU's ACK.
+    to_write_ms: list[float] = field(default_factory=list)
     cpu_ms: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in CPU_SPANS})
     wall_s: float = 0.0  # timed wall time (motion waits excluded)
     detections: int = 0
@@ -160,6 +164,7 @@ class Run:
         for name in CPU_SPANS:
             self.cpu_ms[name] += other.cpu_ms[name]
         self.e2e_ms += other.e2e_ms
+        self.to_write_ms += other.to_write_ms
         self.wall_s += other.wall_s
         self.detections += other.detections
         self.located += other.located
@@ -215,6 +220,7 @@ def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dic
         run.refused += 1
     c3, t3 = time.process_time(), time.monotonic()
     ms["t_end"] = t3
+    ms["t_write"] = stages.link.last_write_s  # this frame's command (MOVE_TO or GET_STATUS), however it ended
     refine_ms = cpu_refine = 0.0
     if choice.target is not None and seen.refine is not None:
         refined = plan_frame(seen, tool, stages.config, refine=seen.refine)  # while the first move travels
@@ -234,6 +240,7 @@ def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dic
 
 def _record(run: Run, ms: dict, t_start: float) -> None:
     run.e2e_ms.append((ms["t_end"] - t_start) * 1e3)
+    run.to_write_ms.append((ms["t_write"] - t_start) * 1e3)
     for name in STAGES:
         run.stage_ms[name].append(ms[name])
     if ms["refine"] > 0:

@@ -62,7 +62,6 @@ def _stage_histograms(plt, ticker, result: dict[str, Any], path: Path) -> Path:
     fig, axes = plt.subplots(3, 3, figsize=(12, 8.5))
     for ax, name in zip(axes.flat, names):
         ms = loop["samples_ms"][name]
-        st = loop["e2e_ms"] if name == "e2e" else loop["stage_ms"][name]
         lo, hi = max(min(ms), 1e-3), max(max(ms), 1e-3)
         wide = hi > lo * 10  # a long tail: log bins, or the bulk is one bar
         ax.hist(ms, bins=np.geomspace(lo, hi * 1.0001, 40) if wide else 40,
@@ -71,9 +70,13 @@ def _stage_histograms(plt, ticker, result: dict[str, Any], path: Path) -> Path:
             ax.set_xscale("log")
             ax.xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
             ax.xaxis.set_minor_formatter(ticker.NullFormatter())
-        for p, style in (("p50", "-"), ("p99", "--")):
-            ax.axvline(st[p], color="black", linestyle=style, linewidth=1)
-        ax.set_title(f"{'end-to-end' if name == 'e2e' else name}: p50 {st['p50']:.2f}, p99 {st['p99']:.2f} ms",
+        # The lines from the samples themselves: the stats are rounded to 0.01 ms, and a stage of a few
+        # microseconds (rectify of an already rectified pair) drew its p50 at 0.00, left of every sample.
+        p50, p99 = np.percentile(ms, [50, 99])
+        for value, style in ((p50, "-"), (p99, "--")):
+            ax.axvline(value, color="black", linestyle=style, linewidth=1)
+        digits = 2 if p50 >= 0.1 else 3
+        ax.set_title(f"{'end-to-end' if name == 'e2e' else name}: p50 {p50:.{digits}f}, p99 {p99:.{digits}f} ms",
                      fontsize=10)
         ax.set_xlabel("ms per frame" + (" (log scale)" if wide else ""))
     fig.suptitle(f"coldpick loop on {loop['model']}, {loop['frames']} frames, "
@@ -156,6 +159,9 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
         f"| bare ONNX Runtime inference p50 / p99 | {_f(h['bare_infer_ms']['p50'])} / "
         f"{_f(h['bare_infer_ms']['p99'])} ms |",
         f"| overhead ratio (end-to-end p50 / bare p50) | {_f(h['overhead_ratio'], 3)} |",
+        *([f"| to the command written, without the ACK's wait: p50 / p99, ratio | "
+           f"{_f(h['to_write_ms']['p50'])} / {_f(h['to_write_ms']['p99'])} ms, "
+           f"{_f(h['overhead_ratio_to_write'], 3)} |"] if h.get("to_write_ms") else []),
         f"| the same in CPU time (process CPU per frame / per bare inference, p50) | "
         f"{_f(h.get('cpu_overhead_ratio'), 3)} |",
         f"| sustained FPS (one frame at a time) | {_f(h['fps'])} |",
@@ -221,6 +227,11 @@ def _overhead_section(r: dict[str, Any]) -> str:
            f"{h['overhead_ratio']:.3f}, so the 10% budget is {'met' if met else 'NOT met'}. "
            f"By stage p50 (medians do not add up exactly): " +
            ", ".join(f"{name} {ms:.2f} ms" for ms, name in others) + "."]
+    if loop.get("to_write_ms", {}).get("n"):
+        tw = loop["to_write_ms"]["p50"]
+        text.append(f"The end-to-end span ends at the MCU's ACK of the frame's command; up to the command written "
+                    f"to the port it is {tw:.1f} ms p50 (ratio {tw / h['bare_infer_ms']['p50']:.3f}), so the MCU's "
+                    f"round trip (here the emulator process on a pty) is {e2e - tw:.2f} ms of it.")
     loc = loop["stage_ms"]["locate"]["p50"]
     if loop["detections_per_frame"]:
         text.append(f"Locate finds a coarse face for each of {loop['detections_per_frame']:.1f} detections a frame "

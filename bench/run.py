@@ -141,7 +141,8 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
     return {
         "model": model.name, "overlap": overlap, "frames": run.frames, "fps": round(run.fps, 2),
         "boxes": stages.perception.detector.meta.boxes, "narrow": stages.perception.locator.narrow,
-        "e2e_ms": stats(run.e2e_ms), "stage_ms": {s: stats(run.stage_ms[s]) for s in STAGES},
+        "e2e_ms": stats(run.e2e_ms), "to_write_ms": stats(run.to_write_ms),
+        "stage_ms": {s: stats(run.stage_ms[s]) for s in STAGES},
         "cpu_ms": {s: stats(v) for s, v in run.cpu_ms.items()} if not overlap else {},
         "samples_ms": {"e2e": [round(v, 3) for v in run.e2e_ms],
                        **{s: [round(v, 3) for v in run.stage_ms[s]] for s in STAGES}},
@@ -313,6 +314,9 @@ def headline(r: dict[str, Any]) -> dict[str, Any]:
         "e2e_ms": {k: loop["e2e_ms"][k] for k in ("p50", "p95", "p99")},
         "bare_infer_ms": {"p50": bare, "p99": r["peers"]["bare_ort"]["p99"]},
         "overhead_ratio": round(loop["e2e_ms"]["p50"] / bare, 3),
+        # The same up to the command written (no ACK wait); older bench.json files have no to_write_ms.
+        "to_write_ms": {k: loop["to_write_ms"][k] for k in ("p50", "p99")} if "to_write_ms" in loop else None,
+        "overhead_ratio_to_write": round(loop["to_write_ms"]["p50"] / bare, 3) if "to_write_ms" in loop else None,
         "cpu_overhead_ratio": _cpu_ratio(r),
         "fps": loop["fps"],
         "rss_mb": r.get("first_command", {}).get("rss_mb"),

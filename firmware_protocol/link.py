@@ -230,6 +230,9 @@ class HostLink:
         self._faults_logged = {name: 0 for name in FAULT_COUNTERS}
         self._faults_logged_t = time.monotonic()
         self._closed = False
+        # time.monotonic() when the last frame's write returned (its bytes handed to the port): the bench's
+        # "to the command written" span ends there, as its end-to-end span ends at the ACK.
+        self.last_write_s = 0.0
 
     # ---- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -506,6 +509,7 @@ class HostLink:
                         self._recent.append((time.monotonic(), "tx", codec.describe(msg)))
             try:
                 self.port.write(wire)
+                self.last_write_s = time.monotonic()
             except (serial.SerialException, OSError) as exc:
                 with self._cond:
                     self.stats.io_errors += 1

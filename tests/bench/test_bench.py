@@ -52,6 +52,10 @@ def test_json_headline_is_the_last_line(tiny_run):
     head = json.loads(stdout.strip().splitlines()[-1])
     assert head["e2e_ms"]["p50"] <= head["e2e_ms"]["p99"]
     assert head["overhead_ratio"] == pytest.approx(head["e2e_ms"]["p50"] / head["bare_infer_ms"]["p50"], rel=1e-2)
+    # The span to the command written ends before the ACK's wait, the end-to-end span at the ACK.
+    assert 0 < head["to_write_ms"]["p50"] < head["e2e_ms"]["p50"]
+    assert head["overhead_ratio_to_write"] == pytest.approx(
+        head["to_write_ms"]["p50"] / head["bare_infer_ms"]["p50"], rel=1e-2)
     assert set(head["peers"]) == {"bare_ort", "opencv_dnn", "naive"}
     assert all(p["p50"] > 0 and p["ratio"] > 0 for p in head["peers"].values())
     assert head["fps"] > 0 and head["rss_mb"] > 50 and head["first_command_s"] > 0

@@ -86,6 +86,14 @@ def test_home_over_pty(link):
     assert status.homed and status.position_um == (0, 0, 2_200_000) and status.motion_result == "REACHED"
 
 
+def test_last_write_is_stamped_between_the_send_and_its_reply(link):
+    t0 = time.monotonic()
+    link.get_status()
+    t1 = time.monotonic()
+    assert t0 < link.last_write_s < t1
+    assert link.stats.rtt_s[-1] > 0  # the reply came after the write, inside the same send
+
+
 def test_move_done_arrives_at_the_right_time(link):
     homed(link)
     drain(link)
