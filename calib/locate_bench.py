@@ -102,9 +102,6 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
     rectifier = Rectifier(cal)
     locators = {m: Locator(cal, VARIANTS[m][0], z_range_m=(0.5, 4.0), min_confidence=options.min_confidence,
                            narrow=VARIANTS[m][2]) for m in options.methods}
-    planner = load_config().planner  # the loop's bars, as run_cli.build_perception gives them
-    loop_locator = Locator(cal, z_range_m=(0.5, 4.0), min_confidence=planner.min_confidence,
-                           coarse_min_confidence=planner.min_coarse_confidence)
     detector = None
     if "model" in options.boxes:
         from edge_runtime.detector import Detector
@@ -113,6 +110,7 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
             raise CalibrationError("--boxes model needs --model PATH.onnx (e.g. models/weights/coldpick-all-n-384x640.onnx)")
         detector = Detector(options.model, threads=2)
         detector.warmup()
+    loop_locator = _loop_locator(cal, options.boxes[0], detector)
     config = SceneConfig(distance_m=tuple(options.distance_m))
     conditions = Conditions.preset(options.conditions)
     samples: list[Sample] = []
@@ -186,11 +184,28 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
         "counts": counts,
         "timings_ms": {k: _spread(v) for k, v in timings.items() if v},
         "cpu_ms": {k: {**_spread(v), "per_detection": _spread(per_det[k])} for k, v in cpu.items() if v},
+        "loop_narrow": loop_locator.narrow,  # the front-face narrowing of the "loop" cost's refine
         "summary": summarize(samples, options),
         "coarse_bars": coarse_bars(samples),
         "samples": [asdict(s) for s in samples],
     }
     return report
+
+
+def _loop_locator(cal: Calibration, source: str, detector) -> "Locator":
+    """The loop's locator for boxes from `source` (the one the "loop" cost is timed on), as
+    run_cli.build_perception builds it: the planner's bars, and the front-face narrowing that the embedded
+    config's [stereo] narrow gives boxes of that kind (the sim's whole-carton boxes are a whole-carton model's,
+    its front and face boxes a front-face model's)."""
+    from edge_runtime.config import load_config
+    from edge_runtime.locate import Locator
+    from edge_runtime.run_cli import front_face_narrowing
+
+    config = load_config()
+    boxes = detector.meta.boxes if source == "model" else ("carton" if source == "truth" else "front-face")
+    return Locator(cal, z_range_m=(0.5, 4.0), min_confidence=config.planner.min_confidence,
+                   coarse_min_confidence=config.planner.min_coarse_confidence,
+                   narrow=front_face_narrowing(config.stereo.narrow, boxes))
 
 
 def _loop_cpu_ms(locator, left_rect, right_rect, dets6) -> float:
@@ -297,7 +312,8 @@ def format_report(report: dict) -> list[str]:
         f"{k} {v['mean']:.1f} / {v['p95']:.1f}" for k, v in t.items()))
     lines.append("locate CPU ms (process time, mean): " + ", ".join(
         f"{k[len('locate_'):]} {v['mean']:.1f}/frame {v['per_detection']['mean']:.2f}/det"
-        for k, v in report.get("cpu_ms", {}).items()) + "; loop = coarse for all + 1 refine")
+        for k, v in report.get("cpu_ms", {}).items()) + "; loop = coarse for all + 1 refine"
+        + {True: " (narrowed)", False: " (not narrowed)"}.get(report.get("loop_narrow"), ""))
     lines.append("paper (Wei et al. 2023, Table 5, real rig, per-model mean position error): 1.01-1.21 cm")
     return lines
 

@@ -125,6 +125,12 @@ def attach_console(loop: EdgeLoop, config: Config, stack: ExitStack) -> None:
     loop.attach_console(bridge, control)
 
 
+def front_face_narrowing(setting: str, boxes: str) -> bool:
+    """[stereo] narrow as the loop applies it to a model's boxes ("front-face" or "carton"): "on" and "off"
+    force it, "auto" narrows whole-carton boxes only (a front-face detector's box is the face already)."""
+    return {"on": True, "off": False}.get(setting, boxes != "front-face")
+
+
 def build_perception(config: Config) -> Perception:
     """The detector (ONNX Runtime), the rectifier and the locator from the model and calibration files."""
     from calib.calibfile import load as load_calibration
@@ -142,7 +148,7 @@ def build_perception(config: Config) -> Perception:
     # it the refine falls back to the carton's outline (a plain face has nothing inside to match) before it
     # gives up with "low-confidence". With 0.0 here the loop never took that fallback, so it ran another
     # locator than the one measured, and the plain-faced top cartons of `make run` stayed below the bar.
-    narrow = {"on": True, "off": False}.get(config.stereo.narrow, detector.meta.boxes != "front-face")
+    narrow = front_face_narrowing(config.stereo.narrow, detector.meta.boxes)
     locator = Locator(calibration, method=config.stereo.method, min_confidence=config.planner.min_confidence,
                       coarse_min_confidence=config.planner.min_coarse_confidence, narrow=narrow,
                       border_px=config.stereo.border_px,

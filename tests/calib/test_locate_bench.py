@@ -37,6 +37,21 @@ def test_one_scene_report(tmp_path, capsys):
         assert (s["err_world_m"] is not None and np.all(np.isfinite(s["err_world_m"]))) == s["ok"]
 
 
+def test_the_loop_cost_is_timed_with_the_loops_own_narrowing():
+    # As `coldpick run` sets it for a model's boxes ([stereo] narrow = "auto" in the embedded config): the
+    # sim's whole-carton boxes stand for a whole-carton model's (narrowed), its front and face boxes for a
+    # front-face model's (not narrowed, the box is the face already).
+    from calib.locate_bench import _loop_locator
+    from calib.sim_rig import sim_calibration, sim_rig
+    from edge_runtime.run_cli import front_face_narrowing
+
+    cal = sim_calibration(sim_rig("zed2i"))
+    assert _loop_locator(cal, "truth", None).narrow is True
+    assert _loop_locator(cal, "front", None).narrow is False and _loop_locator(cal, "face", None).narrow is False
+    assert front_face_narrowing("auto", "carton") and not front_face_narrowing("auto", "front-face")
+    assert front_face_narrowing("on", "front-face") and not front_face_narrowing("off", "carton")
+
+
 def test_bad_arguments_are_one_line_errors(capsys):
     assert main(["calib", "locate-bench", "--scenes", "1", "--methods", "dense"]) == 2
     assert "unknown locate method 'dense'; expected one of box, sgbm, box-wide" in capsys.readouterr().err
