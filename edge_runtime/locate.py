@@ -313,7 +313,7 @@ class Locator:
         x0, y0, x1, y1 = xyxy
         none = np.zeros(0, int)
         if not len(boxes):
-            return none, none, none
+            return none, none, none, none, none
         bx0, by0, bx1, by1 = boxes.T
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         ow = np.minimum(x1, bx1) - np.maximum(x0, bx0)

@@ -198,6 +198,17 @@ def test_refine_one_with_the_frames_detections_matches_the_full_pass_on_a_sim_sc
     assert locator.refine_one(sample.left, sample.right, dets[i]).refined[0]
 
 
+
+def test_refine_one_with_no_other_detection_in_the_frame(planar):
+    """A frame whose only detection is the one refined (seed 3000 of locate-bench: the loop's refine_one got
+    neighbours=dets of one box, and _bounding of no boxes returned 3 index arrays of 5)."""
+    left, right, _faces, boxes = planar
+    locator = Locator(CAL, min_confidence=0.7)
+    one = locator.refine_one(left, right, _dets([boxes[0]])[0], neighbours=_dets([boxes[0]]))
+    full = locator.locate(left, right, _dets([boxes[0]]))
+    assert one.reason == full.reason and one.ok[0]
+    np.testing.assert_allclose(one.xyz_world_m, full.xyz_world_m, atol=1e-9)
+
 def test_a_face_another_detection_covers_by_half_is_rejected_as_occluded():
     """Seed 1034, carton 7: its visible box takes in a nearer carton over half its width, and the match lands
     on that carton's front (50 cm off) unless that carton's detection says what is in front."""
