@@ -29,7 +29,10 @@ number plus a small tilt. For each box:
      level, the full-resolution peak), weighted by how fine a grid each takes its sub-pixel step on
      (`Locator._blended`), then checked against an NCC match of the face in x-gradient images: averaged in
      when close and strong, the face rejected as low-confidence when it matches more than 1 px apart
-     (`Locator._gradient_checked`: stretch film in front, condensation in one eye).
+     (`Locator._gradient_checked`: stretch film in front, condensation in one eye). Where loose stretch
+     film hangs in front of the face, its specular streaks and its sheet's edges (`film_streaks`,
+     `film_edges`, on the face's inner part) are left out of steps 4 and 5: they lie nearer, and every
+     estimate leaned to them.
   6. Confidence = final NCC x distinctiveness. Below `min_confidence`, ok is False.
 Plain faces (no print, no label in the inner part) have too little texture there: the template then grows
 to the whole box plus a margin, so the carton's own outline, tape and edges drive the match; if that is
@@ -112,7 +115,7 @@ class Locator:
                  blend_px: float = 0.5, blend_min_confidence: float = 0.5, border_px: float = 8.0,
                  grad_radius_px: int = 8,
                  grad_min_ncc: float = 0.4, grad_weight: float = 3.0, grad_reject_px: float = 1.0,
-                 grad_reject_ncc: float = 0.2):
+                 grad_reject_ncc: float = 0.2, film_mask: bool = True):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -136,6 +139,9 @@ class Locator:
         # The gradient-domain check of the blended depth (`_gradient_checked`); grad_radius_px 0 turns it off.
         self.grad_radius_px, self.grad_min_ncc, self.grad_weight = grad_radius_px, grad_min_ncc, grad_weight
         self.grad_reject_px, self.grad_reject_ncc = grad_reject_px, grad_reject_ncc
+        # What stretch film marks (its streaks, its sheet's edges) left out of the refined matches (`_film`).
+        self.film_mask = film_mask
+        self._baseline_m = 1.0 / abs(float(calibration.rect.Q[3, 2]))  # Q[3, 2] = -1 / baseline
         self.above_overlap, self.above_inside, self.above_behind_m = above_overlap, above_inside, above_behind_m
         self.beside_overlap, self.cover_frac = beside_overlap, cover_frac
         self.extent = extent
@@ -398,7 +404,12 @@ class Locator:
         gl, gr = pair.rows(min(reach[0], int(np.floor(y0 - self.outline_frac * bh)) - 2),
                            max(reach[1], int(np.ceil(y1 + self.outline_frac * bh)) + 2))
         inner = self._inner(xyxy, self.inner_frac, w, h)
-        best = self._kept(self._fit(gl, gr, xyxy, inner, coarse), coarse) if not np.isnan(coarse.plane[0]) else coarse
+        # Without the narrowing the box is the front face (a front-face detector's), and a long straight line
+        # across its inner part is the film's. A whole carton's box also holds the carton's own creases and
+        # edges and its neighbours' outlines: there the film is looked for on the narrowed face only.
+        film = None if self.narrow else self._film(gl, inner, coarse.plane[0])
+        best = (self._kept(self._fit(gl, gr, xyxy, inner, coarse, film), coarse, film)
+                if not np.isnan(coarse.plane[0]) else coarse)
         if best.confidence < self.min_confidence:
             # A plain face has nothing to match inside: let the carton's outline, tape and edges carry it.
             grown = _clip_box((x0 - self.outline_frac * bw, y0 - self.outline_frac * bh,
@@ -409,8 +420,8 @@ class Locator:
                 # region's own: it takes in what is around the carton, which the fit leaves out (see
                 # _fit); on sim scenes 1000-1039 and 2000-2039 dropping that check moved no figure by more
                 # than 0.1 cm but the face-box 3D p95 (1.69 -> 1.59 cm, seeds 1000-1039).
-                fit = self._fit(gl, gr, xyxy, grown, start) if not np.isnan(start.plane[0]) else start
-                outline = self._kept(fit, coarse) if coarse.reason == "ok" else fit
+                fit = self._fit(gl, gr, xyxy, grown, start, film) if not np.isnan(start.plane[0]) else start
+                outline = self._kept(fit, coarse, film) if coarse.reason == "ok" else fit
                 if coarse.reason == "ok" and fit.reason == "ok" and abs(fit.plane[0] - coarse.plane[0]) > 3.0:
                     # The outline and the inner part match at different disparities (not one peak refined):
                     # neither is the face's for sure (seed 1031 carton 14, a plain dark face: inner peak 32
@@ -420,7 +431,7 @@ class Locator:
                     best = outline
         if best.reason != "ok" or not self.narrow:
             return self._blended(pair, _Match(best.plane, best.confidence, best.reason, best.face, True, best.distinct),
-                                 coarse)
+                                 coarse, film)
         if bounded is not None and bounded[1]:
             return _Match(_NO_PLANE, best.confidence, "occluded", np.asarray(xyxy, np.float64), True, best.distinct)
         bounded = None if bounded is None else bounded[0]
@@ -429,11 +440,36 @@ class Locator:
             # centre, so it moves with it.
             best = _moved(best, xyxy, bounded)
             xyxy = bounded
-        return self._blended(pair, self._narrowed(
-            gl, gr, xyxy, best, lambda box, start: self._fit(gl, gr, box, self._inner(box, self.inner_frac, w, h), start)),
-            coarse)
+        films: dict[tuple, FilmMask | None] = {}  # inner part -> what film marks there
 
-    def _blended(self, pair: "_Pair", fine: _Match, coarse_of_box: _Match | None = None) -> _Match:
+        def refit(box, start: _Match) -> _Match:
+            region = self._inner(box, self.inner_frac, w, h)
+            films[region] = self._film(gl, region, start.plane[0])
+            return self._fit(gl, gr, box, region, start, films[region])
+
+        face = self._narrowed(gl, gr, xyxy, best, refit)
+        if face.reason == "ok":
+            region = self._inner(face.face, self.inner_frac, w, h)
+            film = films[region] if region in films else self._film(gl, region, face.plane[0])
+        return self._blended(pair, face, coarse, film)
+
+    def _film(self, gl: np.ndarray, region, d_px: float) -> FilmMask | None:
+        """What stretch film marks in region (x0, y0, x1, y1) of the left grey image, for a face at disparity
+        d_px (a streak's thickness in px follows from it): its streaks and its sheet's edges, or None (no
+        film seen, or the check is off)."""
+        if not self.film_mask or region is None or not np.isfinite(d_px) or d_px <= 0:
+            return None
+        streaks = film_streaks(gl, region, STREAK_MAX_THICK_M * d_px / self._baseline_m)
+        edges = film_edges(gl, region, FILM_MAX_SHIFT_PX)
+        if streaks is None and edges is None:
+            return None
+        mask = np.zeros((region[3] - region[1], region[2] - region[0]), bool) if streaks is None else streaks
+        if edges is not None:
+            mask |= edges[None, :]
+        return FilmMask(region[0], region[1], mask)
+
+    def _blended(self, pair: "_Pair", fine: _Match, coarse_of_box: _Match | None = None,
+                 film: FilmMask | None = None) -> _Match:
         """The refined plane with its centre disparity averaged with NCC matches of the final face
         (`_intensity_blend`), then checked against the face's match in the gradient domain
         (`_gradient_checked`). Both match the final face's inner part, which the blend does not move."""
@@ -443,9 +479,11 @@ class Locator:
         inner = self._inner(fine.face, self.inner_frac, w, h)
         if inner is None:
             return fine
-        return self._gradient_checked(pair, self._intensity_blend(pair, fine, inner, coarse_of_box), inner)
+        return self._gradient_checked(pair, self._intensity_blend(pair, fine, inner, coarse_of_box, film), inner,
+                                      film)
 
-    def _intensity_blend(self, pair: "_Pair", fine: _Match, inner, coarse_of_box: _Match | None = None) -> _Match:
+    def _intensity_blend(self, pair: "_Pair", fine: _Match, inner, coarse_of_box: _Match | None = None,
+                         film: FilmMask | None = None) -> _Match:
         """The refined plane with its centre disparity averaged with NCC matches of the final face.
 
         inner: the final face's inner part (`_inner`), which the searches match.
@@ -472,9 +510,19 @@ class Locator:
         not: on the sim scenes a large fitted tilt is mostly a fit gone wrong, and leaving those faces to
         the fine plane, or taking the fitted tilt out of the searches, lost most of the gain (truth boxes,
         seeds 1000-1039: 3D p95 2.00 -> 2.19 cm).
+        film: what stretch film marks on the face (`_film`). The coarse search (`_coarse_match`) sees the marks,
+        so there only the NCC peak without them is averaged in, weight 1.
         """
         if self.blend_px <= 0:
             return fine
+        if film is not None:
+            # The coarse search matched the film's marks too (it sees them all): the masked NCC peak only.
+            d0, gu, gv = fine.plane
+            gl, gr = pair.rows(inner[1], inner[3])
+            d_ncc = None if _turned(gu, gv, inner) else _ncc_peak(gl, gr, inner, d0, 2, film=film)
+            if d_ncc is None or abs(d_ncc - d0) > self.blend_px:
+                return fine
+            return _Match(((d0 + d_ncc) / 2, gu, gv), fine.confidence, fine.reason, fine.face, True, fine.distinct)
         same_box = coarse_of_box is not None and np.array_equal(coarse_of_box.face, fine.face)
         coarse = coarse_of_box if same_box else self._coarse_match(pair, inner, fine.face)
         d0, gu, gv = fine.plane
@@ -486,13 +534,13 @@ class Locator:
             return _Match((dc, gu, gv), fine.confidence, fine.reason, fine.face, True, fine.distinct)
         d_sum, w_sum = d0 + 4.0 ** -level * dc, 1.0 + 4.0 ** -level
         gl, gr = pair.rows(inner[1], inner[3])
-        d_ncc = None if _turned(gu, gv, inner) else _ncc_peak(gl, gr, inner, d0, 2)
+        d_ncc = None if _turned(gu, gv, inner) else _ncc_peak(gl, gr, inner, d0, 2, film=film)
         if d_ncc is not None and abs(d_ncc - d0) <= self.blend_px:
             d_sum, w_sum = d_sum + d_ncc, w_sum + 1.0
         d0 = d_sum / w_sum
         return _Match((d0, gu, gv), fine.confidence, fine.reason, fine.face, True, fine.distinct)
 
-    def _gradient_checked(self, pair: "_Pair", blended: _Match, inner) -> _Match:
+    def _gradient_checked(self, pair: "_Pair", blended: _Match, inner, film: FilmMask | None = None) -> _Match:
         """The blended depth checked against an NCC match of the final face's x-gradient images.
 
         Every estimate before it (the plane fit, the coarse search, the full-resolution NCC peak) matches
@@ -516,7 +564,7 @@ class Locator:
             return blended
         d0, gu, gv = blended.plane
         gl, gr = pair.rows(inner[1] - 1, inner[3] + 1)
-        peak = _gradient_peak(gl, gr, inner, d0, self.grad_radius_px)
+        peak = _gradient_peak(gl, gr, inner, d0, self.grad_radius_px, film)
         if peak is None:
             return blended
         d_grad, score = peak
@@ -528,15 +576,18 @@ class Locator:
             return _Match((d0, gu, gv), blended.confidence, blended.reason, blended.face, True, blended.distinct)
         return blended
 
-    def _kept(self, fit: _Match, coarse: _Match) -> _Match:
+    def _kept(self, fit: _Match, coarse: _Match, film: FilmMask | None = None) -> _Match:
         """The sub-pixel fit, or the coarse disparity when the fit left the coarse peak.
 
         Measured on front-face boxes of 40 sim scenes (265 faces): where the fit lands within 0.25 px of
         the coarse peak it is the closer one 57-73 % of the time; further out the coarse one is (58-69 %),
         and those fits hold the depth tail (stretch film over a face, condensation that differs between the
-        eyes, a tilt gone wrong). Hence max_refine_shift_px = 0.25.
+        eyes, a tilt gone wrong). Hence max_refine_shift_px = 0.25. Not where film marks the face (`_film`):
+        the coarse search matched its marks too, and `_fit` keeps to the masked NCC peak instead.
         """
-        if fit.reason != "ok" or coarse.reason != "ok" or abs(fit.plane[0] - coarse.plane[0]) <= self.max_refine_shift_px:
+        if fit.reason != "ok" or coarse.reason != "ok" or film is not None:
+            return fit
+        if abs(fit.plane[0] - coarse.plane[0]) <= self.max_refine_shift_px:
             return fit
         return _Match(coarse.plane, fit.confidence, "ok", fit.face, True, fit.distinct)
 
@@ -560,12 +611,13 @@ class Locator:
             return moved
         return _Match(again.plane, again.confidence, "ok", face, True, fit.distinct)
 
-    def _fit(self, gl, gr, xyxy, region, start: _Match) -> _Match:
-        """Full-resolution NCC peak and plane fit of one template region, from a coarse match `start`."""
+    def _fit(self, gl, gr, xyxy, region, start: _Match, film: FilmMask | None = None) -> _Match:
+        """Full-resolution NCC peak and plane fit of one template region, from a coarse match `start`, without
+        the pixels film marks (`_film`) when given."""
         face = np.asarray(xyxy, np.float64)
         if region is None:
             return _Match(_NO_PLANE, 0.0, "too-small", face)
-        d_int = _ncc_peak(gl, gr, region, start.plane[0], self.coarse_radius(region))
+        d_int = _ncc_peak(gl, gr, region, start.plane[0], self.coarse_radius(region), film=film)
         if d_int is None:
             return _Match(_NO_PLANE, 0.0, "out-of-range", face)
         centre = ((face[0] + face[2]) / 2, (face[1] + face[3]) / 2)
@@ -573,10 +625,14 @@ class Locator:
         # disparities): its fit uses the pixels inside the box only. On the front-face boxes of sim scenes
         # 1000-1039 the outline fits' depth error went from 1.73 to 1.18 cm mean (21 and 22 faces located).
         inside = face if region[0] < face[0] - 1 or region[2] > face[2] + 1 else None
-        refined = _refine_plane(gl, gr, region, centre, d_int, select_px=inside)
+        refined = _refine_plane(gl, gr, region, centre, d_int, select_px=inside, film=film)
         if refined is None:
             return _Match(_NO_PLANE, 0.0, "low-confidence", face)
         d_centre, gu, gv, ncc = refined
+        if film is not None and abs(d_centre - d_int) > self.max_refine_shift_px:
+            # Through film the fit has lost pixels and leaves the masked NCC peak as it leaves the coarse one
+            # elsewhere (`_kept`): the peak is kept.
+            d_centre, gu, gv = d_int, 0.0, 0.0
         if not self.d_min_px - 1 <= d_centre <= self.d_max_px + 1:
             return _Match(_NO_PLANE, 0.0, "out-of-range", face)
         distinct = start.distinct
@@ -772,9 +828,131 @@ def _parabola(scores: np.ndarray, k: int) -> float:
     return 0.0
 
 
+# Specular streaks of loose stretch film: bright, thin lines of the sheet's folds, near horizontal (the film
+# hangs from the wrap), 0.4-2 cm thick, crossing the whole sheet, so the face's inner part from side to side.
+# The line's tilt, px/px, in steps of 0.075 (steps of 0.05 here and of 0.02 for the edges moved no figure).
+STREAK_SLOPES = np.linspace(-0.15, 0.15, 5)
+STREAK_MAX_THICK_M = 0.02
+# How much nearer than the face a sheet of film may hang, px of disparity: 1-4 cm in front of the stack, and
+# up to 10 px nearer than a back-row face.
+FILM_MAX_SHIFT_PX = 10.0
+
+
+@dataclass(frozen=True)
+class FilmMask:
+    """Pixels of a region the film's marks cover (`film_streaks`, `film_edges`): mask (h, w) bool at x0, y0."""
+
+    x0: int
+    y0: int
+    mask: np.ndarray  # (h, w) bool
+
+    def over(self, box) -> np.ndarray:
+        """The mask on box (x0, y0, x1, y1) px, (y1 - y0, x1 - x0) bool, False outside this region."""
+        bx0, by0, bx1, by1 = (int(v) for v in box)
+        out = np.zeros((by1 - by0, bx1 - bx0), bool)
+        h, w = self.mask.shape
+        ax0, ay0 = max(bx0, self.x0), max(by0, self.y0)
+        ax1, ay1 = min(bx1, self.x0 + w), min(by1, self.y0 + h)
+        if ax1 > ax0 and ay1 > ay0:
+            part = self.mask[ay0 - self.y0:ay1 - self.y0, ax0 - self.x0:ax1 - self.x0]
+            out[ay0 - by0:ay1 - by0, ax0 - bx0:ax1 - bx0] = part
+        return out
+
+
+def film_streaks(gl: np.ndarray, region, thick_px: float, min_contrast: float = 8.0,
+                 min_cover: float = 0.7) -> np.ndarray | None:
+    """The bright near-horizontal lines across region (x0, y0, x1, y1) of the grey left image, or None.
+
+    A vertical white top-hat (a structuring element taller than thick_px, the thickest streak at the face's
+    depth) keeps what is brighter than the rows above and below it by min_contrast; a line of STREAK_SLOPES
+    along which at least min_cover of the region's columns are so bright is a streak. A carton's own print
+    does not do that: its words and labels are narrower than the face, and the bright gaps between lines of
+    text are broken by the letters. Searched on the region averaged down to SEARCH_PX columns (the lines
+    are near horizontal: the columns average, and the noise with them). Returns the streaks' pixels (h, w)
+    bool, or None when there is none.
+    """
+    x0, y0, x1, y1 = region
+    h, w = y1 - y0, x1 - x0
+    kv = int(np.ceil(thick_px)) + 3 | 1
+    if h < kv + 2 or w < 16:
+        return None
+    n = min(w, SEARCH_PX)
+    narrow = cv2.resize(gl[y0:y1, x0:x1], (n, h), interpolation=cv2.INTER_AREA)  # (h, n) uint8
+    top = cv2.morphologyEx(narrow, cv2.MORPH_TOPHAT, np.ones((kv, 1), np.uint8))
+    hits = _lines(cv2.threshold(top, min_contrast, 255, cv2.THRESH_BINARY)[1], STREAK_SLOPES * (w / n), min_cover)
+    if not hits:
+        return None
+    line = np.zeros((h, w), np.uint8)
+    u = np.arange(w)
+    for slope, rows in hits:
+        v = np.rint(rows[:, None] + slope * n / w * (u - (w - 1) / 2)[None, :]).astype(int)  # (lines, w)
+        inside = (v >= 0) & (v < h)
+        line[v[inside], np.broadcast_to(u, v.shape)[inside]] = 1
+    # The streak's full thickness (its bright pixels about the line), and 2 px more: the right eye sees the
+    # film shifted along the line, so a tilted streak lands a little higher or lower there.
+    bright = cv2.threshold(cv2.resize(top, (w, h), interpolation=cv2.INTER_NEAREST), min_contrast, 1,
+                           cv2.THRESH_BINARY)[1]  # (h, w) uint8 0/1
+    band = cv2.dilate(line, np.ones((kv, 3), np.uint8)) & bright
+    return cv2.dilate(band, np.ones((5, 1), np.uint8)).astype(bool)
+
+
+EDGE_SLOPES = np.linspace(-0.04, 0.04, 3)  # px/px, dx/dy: a sheet hangs plumb
+SEARCH_PX = 48  # both searches average the region down to this many px along their lines
+LINE_PIECES = 16  # and count a line on this many pieces of it
+
+
+def film_edges(gl: np.ndarray, region, film_shift_px: float, min_step: float = 2.5,
+               min_cover: float = 0.8) -> np.ndarray | None:
+    """Columns (w,) bool of region (x0, y0, x1, y1) near a film sheet's vertical edge, or None.
+
+    The sheet's side edge is a step in brightness (the film's haze starts) running straight down the whole
+    face; a carton's print, label or tape is shorter. A near-vertical line of EDGE_SLOPES along which at least
+    min_cover of the rows step by min_step grey levels a px is such an edge (searched on the region averaged
+    down to SEARCH_PX rows). The columns masked are those the edge covers in either eye for a film up to
+    film_shift_px nearer: in the right image it lies that much further left against the face (left of the
+    edge in the template's coordinates).
+    """
+    x0, y0, x1, y1 = region
+    h, w = y1 - y0, x1 - x0
+    if h < 16 or w < 8:
+        return None
+    n = min(h, SEARCH_PX)
+    short = cv2.resize(gl[y0:y1, x0:x1], (w, n), interpolation=cv2.INTER_AREA)  # (n, w) uint8
+    gx = cv2.convertScaleAbs(cv2.Sobel(short, cv2.CV_16S, 1, 0), alpha=1 / 8.0)  # |d/dx|, grey levels / px
+    hits = _lines(cv2.threshold(gx, min_step, 255, cv2.THRESH_BINARY)[1].T, EDGE_SLOPES * (h / n), min_cover)
+    if not hits:
+        return None
+    cols = np.zeros(w, bool)
+    for _slope, found in hits:
+        for c in found:
+            cols[max(c - int(np.ceil(film_shift_px)) - 3, 0):c + 4] = True
+    return cols
+
+
+def _lines(binary: np.ndarray, slopes: np.ndarray, min_cover: float) -> list[tuple[float, np.ndarray]]:
+    """Straight lines v = r + slope (u - uc) across binary (h, w) uint8 0/255 (one per row r) on which at
+    least min_cover of the pixels are set: [(slope, rows r)], only the slopes that have any.
+
+    Counted on LINE_PIECES pieces of the width, each the share of its pixels set on the line's row (or one
+    beside it) at the piece's centre: within a piece the line drifts under a px.
+    """
+    h, w = binary.shape
+    k = min(w, LINE_PIECES)
+    reach = int(np.ceil(np.abs(slopes).max() * w / 2)) + 1
+    pieces = cv2.dilate(cv2.resize(binary, (k, h), interpolation=cv2.INTER_AREA), np.ones((3, 1), np.uint8))
+    padded = cv2.copyMakeBorder(pieces, reach, reach, 0, 0, cv2.BORDER_CONSTANT, value=0)  # (h + 2 reach, k)
+    centres = (np.arange(k) + 0.5) * w / k - w / 2
+    shift = np.rint(np.asarray(slopes)[:, None] * centres[None, :]).astype(np.intp)  # (slopes, k)
+    rows = np.arange(reach, h + reach)[None, :, None] + shift[:, None, :]  # (slopes, h, k)
+    share = padded[rows, np.arange(k)].sum(axis=2, dtype=np.int32) / (255.0 * k)  # (slopes, h)
+    which, where = np.nonzero(share >= min_cover)
+    return [(float(slopes[i]), where[which == i]) for i in np.unique(which)]
+
+
 def _ncc_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int,
-              max_area_px: int = 12000) -> float | None:
-    """Full-resolution NCC over d_guess +- radius, with a parabola through the peak (px), or None."""
+              max_area_px: int = 12000, film: FilmMask | None = None) -> float | None:
+    """Full-resolution NCC over d_guess +- radius, with a parabola through the peak (px), or None; the
+    pixels the film marks (`FilmMask`) are left out of the template."""
     x0, y0, x1, y1 = box
     # The central part is plenty for the integer peak; the plane fit uses the whole region.
     cw, ch = x1 - x0, y1 - y0
@@ -785,12 +963,25 @@ def _ncc_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int,
     d_lo = max(0, int(np.floor(d_guess)) - radius)
     if d_hi - d_lo < 2:
         return None
-    scores = cv2.matchTemplate(gr[y0:y1, x0 - d_hi: x1 - d_lo], gl[y0:y1, x0:x1], cv2.TM_CCOEFF_NORMED).ravel()
+    scores = _match(gr[y0:y1, x0 - d_hi: x1 - d_lo], gl[y0:y1, x0:x1], film, (x0, y0, x1, y1))
     k = int(np.argmax(scores))  # index k -> d = d_hi - k
     return float(d_hi - (k + _parabola(scores, k)))
 
 
-def _gradient_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int) -> tuple[float, float] | None:
+def _match(strip: np.ndarray, template: np.ndarray, film: FilmMask | None, box) -> np.ndarray:
+    """cv2.matchTemplate TM_CCOEFF_NORMED scores (flat) of template along strip, without the pixels of box (the
+    template's place in the left image) that the film marks; all of them when it marks over half (the film is
+    then most of what there is)."""
+    keep = None if film is None else ~film.over(box)
+    if keep is None or keep.all() or keep.mean() < 0.5:
+        return cv2.matchTemplate(strip, template, cv2.TM_CCOEFF_NORMED).ravel()
+    scores = cv2.matchTemplate(strip.astype(np.float32), template.astype(np.float32), cv2.TM_CCOEFF_NORMED,
+                               mask=keep.astype(np.float32)).ravel()
+    return np.nan_to_num(scores, nan=-1.0, posinf=-1.0, neginf=-1.0)
+
+
+def _gradient_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: int,
+                   film: FilmMask | None = None) -> tuple[float, float] | None:
     """NCC of the two eyes' x-gradient (Sobel) images over round(d_guess) +- radius px on box (x0, y0, x1, y1):
     the peak's disparity (parabola through it, px) and its NCC; None when the peak is at an end of the
     search (the match lies further out) or the search leaves the image."""
@@ -803,7 +994,7 @@ def _gradient_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: 
     # Sobel on the crops with a 1 px border, so the inner part's gradients are the whole image's.
     left = cv2.Sobel(gl[y0 - 1:y1 + 1, x0 - 1:x1 + 1].astype(np.float32), cv2.CV_32F, 1, 0)[1:-1, 1:-1]
     right = cv2.Sobel(gr[y0 - 1:y1 + 1, x0 - d_hi - 1:x1 - d_lo + 1].astype(np.float32), cv2.CV_32F, 1, 0)[1:-1, 1:-1]
-    scores = cv2.matchTemplate(right, left, cv2.TM_CCOEFF_NORMED).ravel()  # index k -> d = d_hi - k
+    scores = _match(right, left, film, box)  # index k -> d = d_hi - k
     k = int(np.argmax(scores))
     if k == 0 or k == len(scores) - 1:
         return None
@@ -811,14 +1002,16 @@ def _gradient_peak(gl: np.ndarray, gr: np.ndarray, box, d_guess: float, radius: 
 
 
 def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float, iterations: int = 6,
-                  n_px: int = 1500, select_px=None) -> tuple[float, float, float, float] | None:
+                  n_px: int = 1500, select_px=None,
+                  film: FilmMask | None = None) -> tuple[float, float, float, float] | None:
     """Gauss-Newton for the face's disparity plane d(u, v) = d0 + gu (u - uc) + gv (v - vc).
 
     Uses the n_px template pixels with the strongest horizontal gradient (flat pixels carry no disparity
     information, only noise), inside select_px (x0, y0, x1, y1) when given, and the template's own
     gradient as the Jacobian (it equals the warped right image's at convergence, and stays fixed, so each
     iteration is one small remap). Both sides are
-    normalized every iteration, so a gain or offset between the eyes does not bias the fit.
+    normalized every iteration, so a gain or offset between the eyes does not bias the fit. The pixels the
+    film marks (`FilmMask`) are not used: they are the film's, at another depth.
     Returns (d0, gu, gv, final NCC), or None if it diverged.
     """
     x0, y0, x1, y1 = box
@@ -834,8 +1027,13 @@ def _refine_plane(gl: np.ndarray, gr: np.ndarray, box, centre_px, d_init: float,
         keep = np.zeros(strength.shape, bool)
         keep[max(sy0, 0):max(sy1, 0), max(sx0, 0):max(sx1, 0)] = True
         strength = np.where(keep, strength, -1.0)
+    usable = strength.size if select_px is None else int(np.count_nonzero(keep))
+    if film is not None:
+        on = film.over((x0 + 1, y0 + 1, x1 - 1, y1 - 1))
+        usable -= int(np.count_nonzero(on & (strength >= 0)))
+        strength = np.where(on, -1.0, strength)
     flat_tx = strength.ravel()
-    k = min(n_px, flat_tx.size if select_px is None else int(np.count_nonzero(keep)))
+    k = min(n_px, usable)
     if k < 8:
         return None
     idx = np.argpartition(flat_tx, flat_tx.size - k)[flat_tx.size - k:]

@@ -249,19 +249,21 @@ def test_flat_planes_take_the_box_centre_as_the_general_formula_does():
 
 
 def test_the_refined_depth_is_checked_against_the_coarse_search_on_the_final_face():
-    """Seed 1023, carton 8: stretch film over the face; the fine fit locks onto the film's stripes (1.4 px
-    nearer), the coarse search on the narrowed face does not, and the refined depth keeps to it. (The
-    gradient-domain check is off here; with it on and no blend, the film-locked fit is rejected instead.)"""
+    """Seed 1023, carton 8: stretch film over the face; without the film mask the fine fit locks onto the
+    film's stripes (1.4 px nearer), the coarse search on the narrowed face does not, and the refined depth
+    keeps to it. (The gradient-domain check is off here; with it on and no blend, the film-locked fit is
+    rejected instead. With the film mask, the default, the fit itself finds the face.)"""
     sample, truth, _face = _sim_carton(1023, 8)
     box = truth.left.xyxy_px
     err_mm = {}
     for blend_px in (0.0, 0.5):
-        located = Locator(CAL, min_confidence=0.7, blend_px=blend_px, grad_radius_px=0).refine_one(
+        located = Locator(CAL, min_confidence=0.7, blend_px=blend_px, grad_radius_px=0, film_mask=False).refine_one(
             sample.left, sample.right, box)
         assert located.ok[0], located.reason
         err_mm[blend_px] = abs(located.xyz_world_m[0, 1] - truth.face_centre_world_m[1]) * 1e3  # depth (world Y)
     assert err_mm[0.5] < 10.0 and err_mm[0.0] > 30.0, err_mm
-    unblended = Locator(CAL, min_confidence=0.7, blend_px=0.0).refine_one(sample.left, sample.right, box)
+    unblended = Locator(CAL, min_confidence=0.7, blend_px=0.0, film_mask=False).refine_one(sample.left, sample.right,
+                                                                                           box)
     assert unblended.reason[0] == "low-confidence", unblended.reason
     located = Locator(CAL, min_confidence=0.7).refine_one(sample.left, sample.right, box)
     assert located.ok[0] and abs(located.xyz_world_m[0, 1] - truth.face_centre_world_m[1]) * 1e3 < 10.0
@@ -352,3 +354,49 @@ def test_the_gradient_domain_match_is_averaged_into_the_refined_depth():
         assert located.ok[0], located.reason
         err_mm[radius] = abs(located.xyz_world_m[0, 1] - truth.face_centre_world_m[1]) * 1e3
     assert err_mm[8] < 8.0 and err_mm[0] > 18.0, err_mm
+
+
+@pytest.mark.parametrize("seed, carton_id", [(2025, 6), (2036, 13), (2009, 6)])
+def test_a_face_seen_through_stretch_film_is_matched_without_the_films_marks(seed, carton_id):
+    """Back-row faces behind a loose sheet of stretch film (sim.scene `_film`): its specular streaks and its
+    sheet's vertical edge lie 1-3 px nearer, and every estimate, grey-level and gradient, leaned to them
+    (22-32 mm near). With the film's marks masked out of the refined matches the face's own print carries
+    the depth."""
+    import cv2
+
+    sample, truth, face = _sim_carton(seed, carton_id)
+    err_mm = {}
+    for on in (False, True):
+        locator = Locator(CAL, min_confidence=0.7, narrow=False, film_mask=on)
+        located = locator.refine_one(sample.left, sample.right, face)
+        assert located.ok[0], located.reason
+        err_mm[on] = np.linalg.norm(located.xyz_world_m[0] - truth.face_centre_world_m) * 1e3
+    assert err_mm[True] < 6.0 and err_mm[False] > 15.0, err_mm
+    locator = Locator(CAL, narrow=False)
+    inner = locator._inner(face, locator.inner_frac, *CAL.image_size)
+    grey = cv2.cvtColor(sample.left, cv2.COLOR_BGR2GRAY)
+    film = locator._film(grey, inner, locator.disparity_at(truth.face_centre_cam_m[2]))
+    assert film is not None and 0.05 < film.mask.mean() < 0.5
+
+
+@pytest.mark.parametrize("seed", [1001, 1002])
+def test_faces_without_film_are_left_as_they_were(seed):
+    """Scenes with no film sheet: no streak or sheet edge is seen on any front face, so nothing changes."""
+    import cv2
+
+    from edge_runtime.locate import STREAK_MAX_THICK_M, film_edges, film_streaks
+
+    sample, _truth, _face = _sim_carton(seed, 0)
+    assert not any(s.translucent for s in sample.render.scene.all_surfaces())
+    labelled = [t for t in sample.truth if not t.left.ignore and t.left.front_label]
+    dets = _dets([t.left.front_xyxy_px for t in labelled])
+    located = {on: Locator(CAL, min_confidence=0.7, narrow=False, film_mask=on).locate(sample.left, sample.right, dets)
+               for on in (False, True)}
+    assert located[True].reason == located[False].reason and located[True].ok.sum() >= 6
+    np.testing.assert_array_equal(located[True].xyz_world_m, located[False].xyz_world_m)
+    grey = cv2.cvtColor(sample.left, cv2.COLOR_BGR2GRAY)
+    locator = Locator(CAL)
+    for det, t in zip(dets, labelled):
+        inner = locator._inner(det[:4], locator.inner_frac, *CAL.image_size)
+        thick_px = STREAK_MAX_THICK_M * locator.disparity_at(t.face_centre_cam_m[2]) / locator._baseline_m
+        assert inner is None or (film_streaks(grey, inner, thick_px) is None and film_edges(grey, inner, 10.0) is None)
