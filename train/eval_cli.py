@@ -49,6 +49,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_sim_arguments(parser)
 
 
+def check_model(model: str) -> None:
+    """Refuse a --model that is missing, neither .pt nor .onnx, or an .onnx ONNX Runtime cannot open."""
+    from pathlib import Path
+
+    from train.errors import TrainError
+
+    path = Path(model)
+    if not path.is_file():
+        raise TrainError(f"--model {model}: no such file")
+    if path.suffix not in (".pt", ".onnx"):
+        raise TrainError(f"--model {model}: expected a .pt checkpoint or an .onnx model")
+    if path.suffix == ".onnx":
+        from edge_runtime.detector import ModelMeta
+        from edge_runtime.errors import ColdpickError
+
+        try:
+            ModelMeta.from_onnx(path)
+        except ColdpickError as exc:
+            raise TrainError(f"--model {model}: {exc}") from None
+
+
 def main(args: argparse.Namespace) -> int:
     """Evaluate, print a short table, and the JSON line when asked."""
     import sys
@@ -61,7 +82,12 @@ def main(args: argparse.Namespace) -> int:
         raise TrainError(f"--conf {args.conf}: expected 0 < conf < 1")
     if args.threads < 1:
         raise TrainError(f"--threads {args.threads}: expected >= 1")
-    if args.data == "sim":
+    check_model(args.model)  # before any data is read or rendered
+    if args.data == "sim" and args.split == "val":
+        from train.sim_data import sim_val_dataset
+
+        spec = load_data_yaml(sim_val_dataset(args.cache_dir, args.sim_val, args.sim_val_seed))
+    elif args.data == "sim":
         from train.sim_data import sim_dataset
 
         spec = load_data_yaml(sim_dataset(args.cache_dir, args.sim_train, args.sim_val, args.sim_seed,

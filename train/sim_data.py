@@ -44,6 +44,13 @@ def _render(folder: Path, n_train: int, n_val: int, seed: int, workers: int) -> 
     return folder
 
 
+def sim_val_dataset(cache_dir: str | Path, n_val: int, val_seed: int, workers: int | None = None) -> Path:
+    """Path of the data.yaml of the held-out sim set alone (seed `val_seed`, n_val images in its val split):
+    what `coldpick eval --data sim` scores, without rendering a training set it does not use."""
+    workers = workers or min(2, os.cpu_count() or 1)
+    return _render(Path(cache_dir) / "sim" / f"val-s{val_seed}-n{n_val}", 1, n_val, val_seed, workers) / "data.yaml"
+
+
 def sim_dataset(cache_dir: str | Path, n_train: int, n_val: int, seed: int, val_seed: int,
                 workers: int | None = None) -> Path:
     """Path of a data.yaml whose train split is sim seed `seed` and whose val split is sim seed `val_seed`."""

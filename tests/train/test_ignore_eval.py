@@ -4,6 +4,7 @@ The comparison with pycocotools (iscrowd=1) on random and adversarial sets is in
 """
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -222,3 +223,27 @@ def test_eval_refuses_a_broken_truth_folder_in_one_line(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "truth/val/000001.json is missing (1 of 2 images have none)" in proc.stderr
     assert _eval_cli(model, data, tmp_path / "out", "--no-ignore").returncode == 0
+
+
+def test_eval_on_sim_renders_the_held_out_set_only(tmp_path):
+    # `--data sim` scores the val split: the 2000-image training set that `train --data sim` would render is
+    # not rendered for it (it once was, minutes of rendering before the first score).
+    model = _fixed_model(tmp_path / "fixed.onnx", LABELLED)
+    cache = tmp_path / "cache"
+    proc = _eval_cli(model, "sim", tmp_path / "ev", "--sim-val", "2", "--cache-dir", str(cache))
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (cache / "sim").iterdir()) == ["val-s1000-n2"]
+    assert json.loads(proc.stdout.strip().splitlines()[-1])["images"] == 2
+
+
+def test_a_bad_model_is_refused_before_any_data_is_read(tmp_path):
+    (tmp_path / "notes.txt").write_text("not a model")
+    (tmp_path / "bad.onnx").write_text("not a model")
+    cache = tmp_path / "cache"
+    for model, pattern in (("nope.onnx", r"--model \S*nope\.onnx: no such file"),
+                           ("notes.txt", r"expected a \.pt checkpoint or an \.onnx model"),
+                           ("bad.onnx", r"ONNX Runtime cannot load it as a model")):
+        proc = _eval_cli(tmp_path / model, "sim", tmp_path / "ev", "--cache-dir", str(cache))
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert re.search(pattern, proc.stderr.strip().splitlines()[-1]), proc.stderr
+    assert not cache.exists()  # nothing rendered for a model that cannot be scored
