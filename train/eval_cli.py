@@ -67,7 +67,8 @@ def check_model(model: str) -> None:
         try:
             ModelMeta.from_onnx(path)
         except ColdpickError as exc:
-            raise TrainError(f"--model {model}: {exc}") from None
+            why = str(exc).removeprefix(f"{path}: ")  # the runtime's message names the file too
+            raise TrainError(f"--model {model}: {why}") from None
 
 
 def main(args: argparse.Namespace) -> int:
