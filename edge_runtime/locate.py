@@ -32,7 +32,8 @@ number plus a small tilt. For each box:
      (`Locator._gradient_checked`: stretch film in front, condensation in one eye). Where loose stretch
      film hangs in front of the face, its specular streaks and its sheet's edges (`film_streaks`,
      `film_edges`, on the face's inner part) are left out of steps 4 and 5: they lie nearer, and every
-     estimate leaned to them.
+     estimate leaned to them. There the depth is kept only where the gradient match confirms it, else
+     the face is rejected as low-confidence (a plain face seen through film has only the film to match).
   6. Confidence = final NCC x distinctiveness. Below `min_confidence`, ok is False.
 Plain faces (no print, no label in the inner part) have too little texture there: the template then grows
 to the whole box plus a margin, so the carton's own outline, tape and edges drive the match; if that is
@@ -115,7 +116,7 @@ class Locator:
                  blend_px: float = 0.5, blend_min_confidence: float = 0.5, border_px: float = 8.0,
                  grad_radius_px: int = 8,
                  grad_min_ncc: float = 0.4, grad_weight: float = 3.0, grad_reject_px: float = 1.0,
-                 grad_reject_ncc: float = 0.2, film_mask: bool = True):
+                 grad_reject_ncc: float = 0.2, film_mask: bool = True, film_confirm: bool = True):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
@@ -141,6 +142,9 @@ class Locator:
         self.grad_reject_px, self.grad_reject_ncc = grad_reject_px, grad_reject_ncc
         # What stretch film marks (its streaks, its sheet's edges) left out of the refined matches (`_film`).
         self.film_mask = film_mask
+        # A face with film's marks on it keeps its depth only where the gradient match confirms it (within
+        # blend_px, NCC >= grad_min_ncc); else it is rejected as low-confidence (`_gradient_checked`).
+        self.film_confirm = film_confirm
         self._baseline_m = 1.0 / abs(float(calibration.rect.Q[3, 2]))  # Q[3, 2] = -1 / baseline
         self.above_overlap, self.above_inside, self.above_behind_m = above_overlap, above_inside, above_behind_m
         self.beside_overlap, self.cover_frac = beside_overlap, cover_frac
@@ -558,23 +562,30 @@ class Locator:
         - otherwise (a weak peak, or one at the end of the +-grad_radius_px search) the blend stands; so it
           does where the plane spans more than 1 px over the template (a turned face: a one-disparity
           template is biased there, as for the full-resolution peak in `_intensity_blend`; a planar face
-          turned 20 degrees at 2.4 m came out 12 mm off with the gradient peak averaged in).
+          turned 20 degrees at 2.4 m came out 12 mm off with the gradient peak averaged in);
+        - except on a face with film's marks (`film` given, film_confirm): there what is left after the mask
+          may be the film's own haze, at the film's depth, so a blend the gradient match does not confirm is
+          rejected as low-confidence. Seed 1011 carton 21 on the distorted rig with a measured calibration,
+          a plain face at 2.33 m behind film, was located 37.9 cm near at 0.76 confidence; front boxes,
+          `box-wide`, this rejects 4 / 4 / 3 of 241 / 270 / 251 faces on seeds 1000s / 2000s / 3000s.
         """
         if self.grad_radius_px <= 0:
             return blended
         d0, gu, gv = blended.plane
         gl, gr = pair.rows(inner[1] - 1, inner[3] + 1)
         peak = _gradient_peak(gl, gr, inner, d0, self.grad_radius_px, film)
+        unconfirmed = _Match(blended.plane, 0.0, "low-confidence", blended.face, True, blended.distinct)
         if peak is None:
-            return blended
+            return unconfirmed if film is not None and self.film_confirm else blended
         d_grad, score = peak
         off = abs(d_grad - d0)
         if score >= self.grad_reject_ncc and off > self.grad_reject_px:
-            return _Match(blended.plane, 0.0, "low-confidence", blended.face, True, blended.distinct)
-        if score >= self.grad_min_ncc and off <= self.blend_px and not _turned(gu, gv, inner):
+            return unconfirmed
+        confirmed = score >= self.grad_min_ncc and off <= self.blend_px
+        if confirmed and not _turned(gu, gv, inner):
             d0 = (d0 + self.grad_weight * d_grad) / (1.0 + self.grad_weight)
             return _Match((d0, gu, gv), blended.confidence, blended.reason, blended.face, True, blended.distinct)
-        return blended
+        return unconfirmed if film is not None and self.film_confirm and not confirmed else blended
 
     def _kept(self, fit: _Match, coarse: _Match, film: FilmMask | None = None) -> _Match:
         """The sub-pixel fit, or the coarse disparity when the fit left the coarse peak.

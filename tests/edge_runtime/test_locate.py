@@ -400,3 +400,29 @@ def test_faces_without_film_are_left_as_they_were(seed):
         inner = locator._inner(det[:4], locator.inner_frac, *CAL.image_size)
         thick_px = STREAK_MAX_THICK_M * locator.disparity_at(t.face_centre_cam_m[2]) / locator._baseline_m
         assert inner is None or (film_streaks(grey, inner, thick_px) is None and film_edges(grey, inner, 10.0) is None)
+
+
+def test_a_plain_face_seen_through_film_is_rejected_where_the_gradient_match_does_not_confirm_it(tmp_path):
+    """Seed 1011, carton 21, on the distorted rig with a calibration measured from 18 noisy board pairs (as
+    `coldpick calib stereo` makes it): a plain face at 2.33 m behind a sheet of film. Its streak is found and
+    masked, but what is left to match is the film's haze, 6.8 px nearer; the face was located 37.9 cm near
+    at 0.76 confidence. The gradient images do not confirm that depth, so the face is rejected instead."""
+    from calib.calibfile import load
+    from edge_runtime.cli import main
+
+    boards, cal_path = tmp_path / "boards", tmp_path / "distorted.json"
+    assert main(["calib", "sim-boards", "--rig", "distorted", "--out", str(boards), "--count", "18", "--seed", "5"]) == 0
+    assert main(["calib", "stereo", "--images", str(boards), "--board", "9x6", "--square", "0.06",
+                 "--out", str(cal_path)]) == 0
+    rig = sim_rig("distorted")
+    cal = load(cal_path, expect_image_size=rig.image_size)
+    rectifier = Rectifier(cal)
+    sample = synthesize(rig, 1011, SceneConfig(distance_m=(1.0, 2.5)), Conditions.preset("cold"))
+    truth = next(t for t in sample.truth if t.carton_id == 21)
+    left, right = rectifier.rectify(sample.left, sample.right)
+    box = _raw_box_to_rect(rectifier, truth.left.front_xyxy_px)
+    located = {on: Locator(cal, min_confidence=0.7, narrow=False, film_confirm=on).refine_one(left, right, box)
+               for on in (False, True)}
+    assert located[False].ok[0]
+    assert np.linalg.norm(located[False].xyz_world_m[0] - truth.face_centre_world_m) > 0.2  # 37.9 cm near
+    assert not located[True].ok[0] and located[True].reason[0] == "low-confidence"
