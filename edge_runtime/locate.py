@@ -575,8 +575,9 @@ class Locator:
         gl, gr = pair.rows(inner[1] - 1, inner[3] + 1)
         peak = _gradient_peak(gl, gr, inner, d0, self.grad_radius_px, film)
         unconfirmed = _Match(blended.plane, 0.0, "low-confidence", blended.face, True, blended.distinct)
+        must_confirm = film is not None and self.film_confirm  # what is left after the mask may be the film's
         if peak is None:
-            return unconfirmed if film is not None and self.film_confirm else blended
+            return unconfirmed if must_confirm else blended
         d_grad, score = peak
         off = abs(d_grad - d0)
         if score >= self.grad_reject_ncc and off > self.grad_reject_px:
@@ -585,7 +586,7 @@ class Locator:
         if confirmed and not _turned(gu, gv, inner):
             d0 = (d0 + self.grad_weight * d_grad) / (1.0 + self.grad_weight)
             return _Match((d0, gu, gv), blended.confidence, blended.reason, blended.face, True, blended.distinct)
-        return unconfirmed if film is not None and self.film_confirm and not confirmed else blended
+        return unconfirmed if must_confirm and not confirmed else blended
 
     def _kept(self, fit: _Match, coarse: _Match, film: FilmMask | None = None) -> _Match:
         """The sub-pixel fit, or the coarse disparity when the fit left the coarse peak.
