@@ -193,19 +193,14 @@ def run_bench(options: BenchOptions, progress=None) -> dict:
 
 
 def _loop_locator(cal: Calibration, source: str, detector) -> "Locator":
-    """The loop's locator for boxes from `source` (the one the "loop" cost is timed on), as
-    run_cli.build_perception builds it: the planner's bars, and the front-face narrowing that the embedded
-    config's [stereo] narrow gives boxes of that kind (the sim's whole-carton boxes are a whole-carton model's,
-    its front and face boxes a front-face model's)."""
+    """The loop's locator for boxes from `source` (the one the "loop" cost is timed on), built from the
+    embedded config as run_cli.build_perception builds it (run_cli.loop_locator): the sim's whole-carton boxes
+    stand for a whole-carton model's, its front and face boxes for a front-face model's."""
     from edge_runtime.config import load_config
-    from edge_runtime.locate import Locator
-    from edge_runtime.run_cli import front_face_narrowing
+    from edge_runtime.run_cli import loop_locator
 
-    config = load_config()
     boxes = detector.meta.boxes if source == "model" else ("carton" if source == "truth" else "front-face")
-    return Locator(cal, z_range_m=(0.5, 4.0), min_confidence=config.planner.min_confidence,
-                   coarse_min_confidence=config.planner.min_coarse_confidence,
-                   narrow=front_face_narrowing(config.stereo.narrow, boxes))
+    return loop_locator(load_config(), cal, boxes)
 
 
 def _loop_cpu_ms(locator, left_rect, right_rect, dets6) -> float:

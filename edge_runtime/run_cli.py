@@ -131,11 +131,26 @@ def front_face_narrowing(setting: str, boxes: str) -> bool:
     return {"on": True, "off": False}.get(setting, boxes != "front-face")
 
 
+def loop_locator(config: Config, calibration: Any, boxes: str) -> Any:
+    """The loop's Locator for a model whose boxes are `boxes` ("front-face" or "carton"), from the config.
+
+    It is given the planner's confidence bars, as `coldpick calib locate-bench` measures it: below
+    min_confidence the refine falls back to the carton's outline (a plain face has nothing inside to match)
+    before it gives up with "low-confidence". With 0.0 here the loop once never took that fallback, so it ran
+    another locator than the one measured, and the plain-faced top cartons of `make run` stayed below the bar.
+    """
+    from edge_runtime.locate import Locator
+
+    return Locator(calibration, method=config.stereo.method, min_confidence=config.planner.min_confidence,
+                   coarse_min_confidence=config.planner.min_coarse_confidence,
+                   narrow=front_face_narrowing(config.stereo.narrow, boxes), border_px=config.stereo.border_px,
+                   z_range_m=(config.stereo.z_near_m, config.stereo.z_far_m))
+
+
 def build_perception(config: Config) -> Perception:
     """The detector (ONNX Runtime), the rectifier and the locator from the model and calibration files."""
     from calib.calibfile import load as load_calibration
     from edge_runtime.detector import Detector
-    from edge_runtime.locate import Locator
     from edge_runtime.model_files import default_model_path
     from edge_runtime.rectify import Rectifier
 
@@ -144,17 +159,9 @@ def build_perception(config: Config) -> Perception:
     calibration = load_calibration(calib_path)
     detector = Detector(model_path, threads=config.model.threads)
     detector.warmup()
-    # The locator is given the planner's confidence bar, as `coldpick calib locate-bench` measures it: below
-    # it the refine falls back to the carton's outline (a plain face has nothing inside to match) before it
-    # gives up with "low-confidence". With 0.0 here the loop never took that fallback, so it ran another
-    # locator than the one measured, and the plain-faced top cartons of `make run` stayed below the bar.
-    narrow = front_face_narrowing(config.stereo.narrow, detector.meta.boxes)
-    locator = Locator(calibration, method=config.stereo.method, min_confidence=config.planner.min_confidence,
-                      coarse_min_confidence=config.planner.min_coarse_confidence, narrow=narrow,
-                      border_px=config.stereo.border_px,
-                      z_range_m=(config.stereo.z_near_m, config.stereo.z_far_m))
+    locator = loop_locator(config, calibration, detector.meta.boxes)
     log.info("locate: %s boxes (%s), front-face narrowing %s", detector.meta.boxes,
-             f"stereo.narrow = {config.stereo.narrow}", "on" if narrow else "off")
+             f"stereo.narrow = {config.stereo.narrow}", "on" if locator.narrow else "off")
     return Perception(Rectifier(calibration), detector, locator, config.model)
 
 
