@@ -63,7 +63,7 @@ def sim_dataset(cache_dir: str | Path, n_train: int, n_val: int, seed: int, val_
     root = Path(cache_dir) / "sim"
     workers = workers or min(2, os.cpu_count() or 1)
     train_dir = _render(root / f"train-s{seed}-n{n_train}", n_train, 1, seed, workers)
-    val_dir = _render(root / f"val-s{val_seed}-n{n_val}", 1, n_val, val_seed, workers)
+    val_dir = sim_val_dataset(cache_dir, n_val, val_seed, workers).parent
     tag = f"coldpick-sim-train-s{seed}-n{n_train}-val-s{val_seed}-n{n_val}-{DEFAULT_BOXES}"
     yaml_path = root / f"{tag}.yaml"
     yaml_path.write_text(
