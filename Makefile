@@ -9,11 +9,12 @@ BIN    := $(VENV)/bin
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-$(VENV)/.runtime: pyproject.toml | $(BIN)/python
+# setup.py builds the one compiled part, edge_runtime/_fastpath.c: a change to it reinstalls (rebuilds).
+$(VENV)/.runtime: pyproject.toml setup.py edge_runtime/_fastpath.c | $(BIN)/python
 	$(BIN)/pip install --quiet --disable-pip-version-check -e .
 	touch $@
 
-$(VENV)/.dev: pyproject.toml | $(BIN)/python
+$(VENV)/.dev: pyproject.toml setup.py edge_runtime/_fastpath.c | $(BIN)/python
 	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[dev]'
 	touch $@ $(VENV)/.runtime
 
@@ -24,4 +25,4 @@ test: $(VENV)/.dev
 	$(BIN)/python -m pytest
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info edge_runtime/_fastpath.*.so

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from edge_runtime import fastpath
+
 
 @dataclass(frozen=True)
 class Letterbox:
@@ -34,12 +36,15 @@ class Letterbox:
     def boxes_to_source(self, xyxy: np.ndarray, clip: bool = True) -> np.ndarray:
         """(M, >=4) boxes x1, y1, x2, y2 in input px -> a float32 copy in source px (extra columns kept)."""
         out = np.array(xyxy, dtype=np.float32, copy=True).reshape(-1, np.shape(xyxy)[-1])
-        out[:, [0, 2]] = (out[:, [0, 2]] - self.pad_xy[0]) / self.gain_xy[0]
-        out[:, [1, 3]] = (out[:, [1, 3]] - self.pad_xy[1]) / self.gain_xy[1]
+        xs, ys = out[:, 0:4:2], out[:, 1:4:2]  # views, in place: this runs on every frame, after inference
+        xs -= self.pad_xy[0]
+        xs /= self.gain_xy[0]
+        ys -= self.pad_xy[1]
+        ys /= self.gain_xy[1]
         if clip:
             h, w = self.src_shape_hw
-            out[:, [0, 2]] = out[:, [0, 2]].clip(0, w)
-            out[:, [1, 3]] = out[:, [1, 3]].clip(0, h)
+            np.clip(xs, 0, w, out=xs)
+            np.clip(ys, 0, h, out=ys)
         return out
 
     def boxes_to_input(self, xyxy: np.ndarray) -> np.ndarray:
@@ -89,12 +94,16 @@ def letterbox(
 class BlobWriter:
     """letterbox() then to_blob() in one pass into a preallocated (1, 3, H, W) input: what the Detector runs.
 
-    The padding is written once per source size, and each frame only resizes into a kept buffer and scales
-    its channels (split into kept planes) into the blob's image part: 0.56 against 0.89 ms a 1280x720 frame
-    for the two-step path, with the same values (tests/edge_runtime/test_letterbox.py).
+    The padding is written once per source size, and each frame only resizes into a kept buffer (cv2.resize)
+    and writes its channels into the blob's image part, scaled to 0..1: by the compiled kernel in one pass
+    (edge_runtime.fastpath; fast=None takes it where it is built), or by the reference, cv2.split into kept
+    planes and a multiply per plane (0.56 against 0.89 ms a 1280x720 frame for the two-step path). Both give
+    the two-step path's values exactly (tests/edge_runtime/test_letterbox.py).
     """
 
-    def __init__(self, shape_hw: tuple[int, int], color: tuple[int, int, int] = (114, 114, 114)):
+    def __init__(self, shape_hw: tuple[int, int], color: tuple[int, int, int] = (114, 114, 114),
+                 fast: bool | None = None):
+        self._kernels = fastpath.use(fast)
         self.shape_hw = (int(shape_hw[0]), int(shape_hw[1]))
         self.color = tuple(int(c) for c in color)
         self.blob = np.zeros((1, 3, *self.shape_hw), dtype=np.float32)
@@ -115,6 +124,9 @@ class BlobWriter:
         else:
             cv2.resize(img_bgr, (w, h), dst=self._resized, interpolation=cv2.INTER_LINEAR)
             src = self._resized
+        if self._kernels is not None and src.dtype == np.uint8 and src.strides[1:] == (3, 1):
+            self._kernels.planes(src, self.blob, top, left)
+            return lb
         # Into kept planes: cv2.split allocating three 230 KB planes a frame (fresh buffers that size come
         # from mmap, page faults and all) took 1.6 against 0.5 ms for the whole call (one-off A/B, idle box).
         cv2.split(src, self._planes)

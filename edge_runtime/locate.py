@@ -62,6 +62,7 @@ import cv2
 import numpy as np
 
 from calib.calibfile import Calibration
+from edge_runtime import fastpath
 from edge_runtime.face_extent import ExtentConfig, RectGeometry, face_extent, reach_rows
 
 METHODS = ("box", "sgbm")
@@ -116,13 +117,15 @@ class Locator:
                  blend_px: float = 0.5, blend_min_confidence: float = 0.5, border_px: float = 8.0,
                  grad_radius_px: int = 8,
                  grad_min_ncc: float = 0.4, grad_weight: float = 3.0, grad_reject_px: float = 1.0,
-                 grad_reject_ncc: float = 0.2, film_mask: bool = True, film_confirm: bool = True):
+                 grad_reject_ncc: float = 0.2, film_mask: bool = True, film_confirm: bool = True,
+                 fast: bool | None = None):
         if method not in METHODS:
             raise ValueError(f"locate method must be one of {METHODS}, got {method!r}")
         if not 0 < z_range_m[0] < z_range_m[1]:
             raise ValueError(f"z_range_m must be 0 < near < far, got {z_range_m}")
         self.calibration = calibration
         self.method = method
+        self._kernels = fastpath.use(fast)  # the compiled coarse search (edge_runtime.fastpath), or None
         self.inner_frac = inner_frac
         self.min_confidence = min_confidence
         # A coarse match is ok from this confidence (default: min_confidence); a refined one from min_confidence,
@@ -665,7 +668,8 @@ class Locator:
         """Disparity (full-res px, sub-pixel at its level) of the best NCC peak, its NCC, its distinctiveness.
 
         Works on the box's rows only: the template and the right-eye strip are cut out, made grey and
-        downscaled (INTER_AREA) by 2**level, so nothing is computed for the rest of the image.
+        downscaled by 2**level, so nothing is computed for the rest of the image. The compiled kernel
+        (edge_runtime.fastpath) does the whole search in one call; `_coarse_scores` is its reference.
         """
         h, w = pair.shape
         level = self._level(box)
@@ -679,18 +683,13 @@ class Locator:
         dmax = min(int(np.ceil(self.d_max_px / s)), tx0)  # the right image has no pixels further left
         if dmax - dmin < 2:
             return None
-        template = pair.crop(0, ty0 * s, ty1 * s, tx0 * s, tx1 * s, s)
-        strip = pair.crop(1, ty0 * s, ty1 * s, (tx0 - dmax) * s, (tx1 - dmin) * s, s)
-        scores = cv2.matchTemplate(strip, template, cv2.TM_CCOEFF_NORMED).ravel()  # index k -> d = dmax - k
-        k = int(scores.argmax())
-        c1 = float(scores[k])
-        inner = scores[1:-1]
-        peak = (inner >= scores[:-2]) & (inner >= scores[2:])  # local maxima, index i -> score i + 1
-        peak[max(k - 3, 0):k + 2] = False  # not the best peak's own shoulders (|i - k| <= 2)
-        c2 = float(inner.max(where=peak, initial=-np.inf)) if peak.any() else float(scores.min())
+        if self._kernels is not None and pair.images[0].ndim == 3:
+            d, c1, c2 = self._kernels.coarse(*pair.images, tx0, ty0, tx1, ty1, s, dmin, dmax)
+        else:
+            d, c1, c2 = _coarse_scores(pair, tx0, ty0, tx1, ty1, s, dmin, dmax)
         # Distinct when the runner-up is clearly lower; a repeated carton scores (nearly) the same.
         distinct = min(max((c1 - max(c2, 0.0)) / 0.15, 0.0), 1.0) if c1 > 0 else 0.0
-        return float((dmax - (k + _parabola(scores, k))) * s), c1, distinct
+        return d, c1, distinct
 
     # --- dense ----------------------------------------------------------------------------------
 
@@ -828,6 +827,24 @@ def _turned(gu: float, gv: float, box) -> bool:
     """True when a disparity plane with slopes (gu, gv) px/px spans more than 1 px over box (x0, y0, x1, y1): a
     template matched at one disparity is biased on such a face, so its NCC peaks are left out there."""
     return abs(gu) * (box[2] - box[0]) + abs(gv) * (box[3] - box[1]) > 1.0
+
+
+def _coarse_scores(pair: "_Pair", tx0: int, ty0: int, tx1: int, ty1: int, s: int, dmin: int,
+                   dmax: int) -> tuple[float, float, float]:
+    """The coarse search of box (tx0, ty0, tx1, ty1) at scale s (level px) over disparities dmax..dmin: the
+    best NCC peak's disparity (full-res px, parabolic sub-sample), its NCC, and the best OTHER local peak's
+    (not the best's shoulders, within 2 samples; the lowest score if there is none). The reference of
+    edge_runtime._fastpath.coarse."""
+    template = pair.crop(0, ty0 * s, ty1 * s, tx0 * s, tx1 * s, s)
+    strip = pair.crop(1, ty0 * s, ty1 * s, (tx0 - dmax) * s, (tx1 - dmin) * s, s)
+    scores = cv2.matchTemplate(strip, template, cv2.TM_CCOEFF_NORMED).ravel()  # index k -> d = dmax - k
+    k = int(scores.argmax())
+    c1 = float(scores[k])
+    inner = scores[1:-1]
+    peak = (inner >= scores[:-2]) & (inner >= scores[2:])  # local maxima, index i -> score i + 1
+    peak[max(k - 3, 0):k + 2] = False  # not the best peak's own shoulders (|i - k| <= 2)
+    c2 = float(inner.max(where=peak, initial=-np.inf)) if peak.any() else float(scores.min())
+    return float((dmax - (k + _parabola(scores, k))) * s), c1, c2
 
 
 def _parabola(scores: np.ndarray, k: int) -> float:

@@ -6,6 +6,10 @@ class's boxes by cls * MAX_WH so classes never suppress each other (unless agnos
 (a box is dropped when its IoU with a kept box is > iou_thres); keep the first `max_det`.
 Unlike yolov5 there is no time limit: every call runs to the end, and any cut by max_nms or max_det is counted
 in the NmsStats passed in (and logged at debug level).
+
+The numpy code here is the definition. With one label per box and no class filter (what the loop runs), the
+compiled kernel (edge_runtime.fastpath; `fast=None` takes it where it is built) does the same decode and
+greedy suppression in one call: tests/edge_runtime/test_nms.py holds both to the same reference.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from edge_runtime import fastpath
 
 log = logging.getLogger("coldpick.nms")
 
@@ -81,6 +87,7 @@ def non_max_suppression(
     multi_label: bool = False,
     max_nms: int = MAX_NMS,
     stats: NmsStats | None = None,
+    fast: bool | None = None,
 ) -> list[np.ndarray]:
     """(B, N, 5+nc) raw predictions -> per image (M, 6) float32 x1, y1, x2, y2, conf, cls in input px."""
     if not (0 <= conf_thres <= 1 and 0 <= iou_thres <= 1):
@@ -91,13 +98,32 @@ def non_max_suppression(
     stats = stats if stats is not None else NmsStats()
     nc = raw.shape[2] - 5
     multi_label = multi_label and nc > 1
+    kernels = fastpath.use(fast) if not multi_label and classes is None else None
     out = []
     with np.errstate(invalid="ignore", divide="ignore"):
         for x in raw:
             stats.images += 1
-            out.append(_one_image(x, nc, conf_thres, iou_thres, classes, agnostic, max_det, multi_label, max_nms,
-                                  stats))
+            if kernels is not None:
+                out.append(_one_image_compiled(kernels, x, conf_thres, iou_thres, agnostic, max_det, max_nms, stats))
+            else:
+                out.append(_one_image(x, nc, conf_thres, iou_thres, classes, agnostic, max_det, multi_label,
+                                      max_nms, stats))
     return out
+
+
+def _one_image_compiled(kernels, x, conf_thres, iou_thres, agnostic, max_det, max_nms, stats) -> np.ndarray:
+    dets = np.empty((max_det, 6), np.float32)
+    kept, candidates, cut_nms, cut_det = kernels.nms(np.ascontiguousarray(x, np.float32), conf_thres, iou_thres,
+                                                     max_nms, max_det, agnostic, dets)
+    stats.candidates += candidates
+    stats.kept += kept
+    if cut_nms:
+        stats.truncated_max_nms += 1
+        log.debug("nms: %d candidates cut to max_nms=%d", candidates, max_nms)
+    if cut_det:
+        stats.truncated_max_det += 1
+        log.debug("nms: detections cut to max_det=%d", max_det)
+    return dets[:kept]
 
 
 def _one_image(x, nc, conf_thres, iou_thres, classes, agnostic, max_det, multi_label, max_nms, stats) -> np.ndarray:

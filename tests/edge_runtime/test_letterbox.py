@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from edge_runtime import fastpath
 from edge_runtime.letterbox import BlobWriter, letterbox, to_blob
 
 
@@ -79,12 +80,17 @@ def test_rejects_non_colour_images():
         letterbox(np.zeros((10, 10), np.uint8), (32, 32))
 
 
+FAST = pytest.mark.parametrize("fast", [False, pytest.param(True, marks=pytest.mark.skipif(
+    fastpath.kernels is None, reason=fastpath.description))], ids=["reference", "compiled"])
+
+
+@FAST
 @pytest.mark.parametrize("src_hw, shape_hw", [((720, 1280), (384, 640)), ((720, 1280), (640, 640)),
                                               ((480, 640), (416, 416)), ((384, 640), (384, 640)),
                                               ((300, 200), (416, 416))])
-def test_blob_writer_gives_the_same_blob_and_record_as_letterbox_then_to_blob(src_hw, shape_hw):
+def test_blob_writer_gives_the_same_blob_and_record_as_letterbox_then_to_blob(src_hw, shape_hw, fast):
     rng = np.random.default_rng(7)
-    writer = BlobWriter(shape_hw, (114, 114, 114))
+    writer = BlobWriter(shape_hw, (114, 114, 114), fast=fast)
     for _ in range(2):  # the second frame reuses the layout (border written once)
         img = rng.integers(0, 256, (*src_hw, 3), dtype=np.uint8)
         padded, lb = letterbox(img, shape_hw, color=(114, 114, 114))
@@ -92,9 +98,10 @@ def test_blob_writer_gives_the_same_blob_and_record_as_letterbox_then_to_blob(sr
         np.testing.assert_array_equal(writer.blob, to_blob(padded))
 
 
-def test_blob_writer_follows_a_change_of_source_size_and_takes_strided_views():
+@FAST
+def test_blob_writer_follows_a_change_of_source_size_and_takes_strided_views(fast):
     rng = np.random.default_rng(8)
-    writer = BlobWriter((384, 640))
+    writer = BlobWriter((384, 640), fast=fast)
     sbs = rng.integers(0, 256, (720, 2560, 3), dtype=np.uint8)
     for img in (sbs[:, :1280], rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), sbs[:, 1280:]):
         padded, lb = letterbox(img, (384, 640))

@@ -3,7 +3,17 @@
 import numpy as np
 import pytest
 
+from edge_runtime import fastpath
 from edge_runtime.nms import MAX_WH, NmsStats, non_max_suppression
+
+
+@pytest.fixture(autouse=True, params=["reference", pytest.param("compiled", marks=pytest.mark.skipif(
+    fastpath.kernels is None, reason=fastpath.description))])
+def implementation(request, monkeypatch):
+    """Every test here runs on both: the numpy definition, and the compiled kernel the loop uses."""
+    if request.param == "reference":
+        monkeypatch.setattr(fastpath, "kernels", None)
+    return request.param
 
 
 def reference_nms(pred, conf_thres, iou_thres, agnostic=False, max_det=300, max_nms=30000, classes=None):

@@ -1,0 +1,480 @@
+/* edge_runtime._fastpath: the loop's per-frame work around inference, compiled.
+ *
+ * Three kernels, each the compiled twin of a numpy/OpenCV reference that stays in the Python modules (and is
+ * what the tests compare against, tests/edge_runtime/test_fastpath.py):
+ *
+ *   planes(src, blob, top, left)
+ *       an (h, w, 3) uint8 BGR image (the letterbox's resized frame) into the image part of a (1, 3, H, W)
+ *       float32 RGB blob, scaled to 0..1: one pass. Reference: letterbox.BlobWriter's cv2.split +
+ *       np.multiply per plane (the resize stays cv2.resize's in both).
+ *   nms(raw, conf_thres, iou_thres, max_nms, max_det, agnostic, out) -> (kept, candidates, cut_nms, cut_det)
+ *       yolov5 decode (obj > conf, score = obj * best class, xywh -> xyxy) and greedy NMS (torchvision's rule)
+ *       of one image's (N, 5+nc) predictions into out (max_det, 6). Reference: nms._one_image.
+ *   coarse(left, right, x0, y0, x1, y1, s, dmin, dmax) -> (d_level, ncc, runner_up) or None
+ *       the coarse stereo search of one box: both eyes made grey and box-averaged by s, then the normalized
+ *       cross-correlation (cv2.TM_CCOEFF_NORMED) of the template along the right eye's rows over the
+ *       disparities dmax .. dmin (level px), its best peak (parabolic sub-sample) and its best other local
+ *       peak. Reference: locate.Locator._coarse_reference.
+ *
+ * Arguments are anything with the buffer protocol (numpy arrays); images may have any row stride (a view of
+ * one half of a side-by-side frame) but their pixels must be packed (pixel stride 3, channel stride 1).
+ * Every bad argument raises ValueError/TypeError naming it. No numpy C API: only Python.h is needed to build.
+ * The hot loops are compiled twice (AVX2 and the x86-64 baseline) and picked at load time where GCC's
+ * target_clones is available: on the EPYC box the AVX2 clone runs the coarse search in a sixth of the
+ * baseline's time. (A clone for "arch=haswell" is never picked on that AMD part: its resolver asks for the
+ * CPU model, not the feature.)
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <float.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#if defined(__GNUC__) && !defined(__clang__) && (defined(__x86_64__) || defined(__i386__)) && defined(__linux__)
+#define HOT __attribute__((target_clones("avx2", "default")))
+#else
+#define HOT
+#endif
+
+#define MAX_WH 7680.0f /* nms.MAX_WH: class offset in px */
+
+typedef float v8 __attribute__((vector_size(32))); /* GCC/clang vectors: one AVX register, or two SSE ones */
+#define CHUNK 32                                  /* offsets per register block of the NCC search */
+#define PADDED(n) (((n) + CHUNK - 1) / CHUNK * CHUNK)
+
+/* ---- arguments --------------------------------------------------------------------------------------- */
+
+typedef struct {
+    const unsigned char *data;
+    Py_ssize_t h, w, row; /* row stride in bytes */
+} Image;
+
+static int get_image(PyObject *obj, Py_buffer *view, Image *img, const char *name)
+{
+    if (PyObject_GetBuffer(obj, view, PyBUF_RECORDS_RO) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s must be an (H, W, 3) uint8 array", name);
+        return -1;
+    }
+    if (view->ndim != 3 || view->shape[2] != 3 || view->itemsize != 1 ||
+        (view->format && strcmp(view->format, "B") != 0)) {
+        PyErr_Format(PyExc_ValueError, "%s must be an (H, W, 3) uint8 array", name);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    if (view->strides[2] != 1 || view->strides[1] != 3 || view->strides[0] < 3 * view->shape[1]) {
+        PyErr_Format(PyExc_ValueError, "%s must have packed BGR pixels (strides (row, 3, 1))", name);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    img->data = (const unsigned char *)view->buf;
+    img->h = view->shape[0];
+    img->w = view->shape[1];
+    img->row = view->strides[0];
+    return 0;
+}
+
+static int get_floats(PyObject *obj, Py_buffer *view, int writable, int ndim, const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous%s float32 array", name, writable ? " writable" : "");
+        return -1;
+    }
+    if (view->ndim != ndim || view->itemsize != 4 || (view->format && strcmp(view->format, "f") != 0)) {
+        PyErr_Format(PyExc_ValueError, "%s must be a %d-d float32 array", name, ndim);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+/* ---- letterbox ----------------------------------------------------------------------------------------- */
+
+HOT static void planes_rows(const Image *src, float *restrict blob, Py_ssize_t bh, Py_ssize_t bw, Py_ssize_t top,
+                            Py_ssize_t left)
+{
+    const float inv = (float)(1.0 / 255.0); /* np.float32(1 / 255), so the product is the reference's, bit for bit */
+    Py_ssize_t plane = bh * bw;
+    for (Py_ssize_t y = 0; y < src->h; y++) {
+        const unsigned char *restrict p = src->data + y * src->row;
+        float *restrict R = blob + (top + y) * bw + left, *restrict G = R + plane, *restrict B = G + plane;
+        for (Py_ssize_t x = 0; x < src->w; x++) { /* stride-3 loads: the compiler deinterleaves them */
+            B[x] = (float)p[3 * x] * inv;
+            G[x] = (float)p[3 * x + 1] * inv;
+            R[x] = (float)p[3 * x + 2] * inv;
+        }
+    }
+}
+
+static PyObject *fp_planes(PyObject *self, PyObject *args)
+{
+    PyObject *src_obj, *blob_obj;
+    Py_ssize_t top, left;
+    if (!PyArg_ParseTuple(args, "OOnn:planes", &src_obj, &blob_obj, &top, &left))
+        return NULL;
+    Py_buffer sv, bv;
+    Image src;
+    if (get_image(src_obj, &sv, &src, "src") < 0)
+        return NULL;
+    if (get_floats(blob_obj, &bv, 1, 4, "blob") < 0) {
+        PyBuffer_Release(&sv);
+        return NULL;
+    }
+    PyObject *result = NULL;
+    Py_ssize_t bh = bv.shape[2], bw = bv.shape[3];
+    if (bv.shape[0] != 1 || bv.shape[1] != 3)
+        PyErr_SetString(PyExc_ValueError, "blob must be (1, 3, H, W)");
+    else if (top < 0 || left < 0 || top + src.h > bh || left + src.w > bw)
+        PyErr_Format(PyExc_ValueError, "a %zdx%zd image at (top %zd, left %zd) does not fit the %zdx%zd blob",
+                     src.h, src.w, top, left, bh, bw);
+    else {
+        Py_BEGIN_ALLOW_THREADS
+        planes_rows(&src, (float *)bv.buf, bh, bw, top, left);
+        Py_END_ALLOW_THREADS
+        result = Py_NewRef(Py_None);
+    }
+    PyBuffer_Release(&sv);
+    PyBuffer_Release(&bv);
+    return result;
+}
+
+/* ---- nms ----------------------------------------------------------------------------------------------- */
+
+typedef struct {
+    float x1, y1, x2, y2, conf, cls;
+    Py_ssize_t index; /* row in raw: the tie-break that makes the sort stable */
+} Cand;
+
+static int by_score(const void *pa, const void *pb)
+{
+    const Cand *a = pa, *b = pb;
+    if (a->conf > b->conf)
+        return -1;
+    if (a->conf < b->conf)
+        return 1;
+    return (a->index > b->index) - (a->index < b->index);
+}
+
+static PyObject *fp_nms(PyObject *self, PyObject *args)
+{
+    PyObject *raw_obj, *out_obj;
+    double conf_d, iou_d;
+    Py_ssize_t max_nms, max_det;
+    int agnostic;
+    if (!PyArg_ParseTuple(args, "OddnnpO:nms", &raw_obj, &conf_d, &iou_d, &max_nms, &max_det, &agnostic, &out_obj))
+        return NULL;
+    Py_buffer rv, ov;
+    if (get_floats(raw_obj, &rv, 0, 2, "raw") < 0)
+        return NULL;
+    if (get_floats(out_obj, &ov, 1, 2, "out") < 0) {
+        PyBuffer_Release(&rv);
+        return NULL;
+    }
+    PyObject *result = NULL;
+    Cand *cand = NULL;
+    char *gone = NULL;
+    Py_ssize_t n = rv.shape[0], k = rv.shape[1], nc = k - 5;
+    if (nc < 1) {
+        PyErr_Format(PyExc_ValueError, "raw must be (N, 5+nc) with nc >= 1, got %zd columns", k);
+        goto done;
+    }
+    if (ov.shape[1] != 6 || ov.shape[0] < max_det || max_det < 0 || max_nms < 0) {
+        PyErr_Format(PyExc_ValueError, "out must be (>= max_det, 6) with max_det, max_nms >= 0 (out %zdx%zd, "
+                     "max_det %zd)", ov.shape[0], ov.shape[1], max_det);
+        goto done;
+    }
+    /* numpy compares float32 predictions with a Python float in float32 (NEP 50), so does this. */
+    const float conf_thres = (float)conf_d;
+    const float *raw = (const float *)rv.buf;
+    float *out = (float *)ov.buf;
+    Py_ssize_t m = 0, kept = 0;
+    int cut_nms = 0, cut_det = 0;
+    for (Py_ssize_t i = 0; i < n; i++)
+        m += raw[i * k + 4] > conf_thres;
+    cand = PyMem_Malloc((m ? m : 1) * sizeof(Cand));
+    gone = PyMem_Calloc(m ? m : 1, 1);
+    if (!cand || !gone) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    m = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const float *p = raw + i * k;
+        float obj = p[4];
+        if (!(obj > conf_thres))
+            continue;
+        Py_ssize_t j = 0;
+        float best = p[5] * obj;
+        for (Py_ssize_t c = 1; c < nc; c++) {
+            float s = p[5 + c] * obj;
+            if (s > best || (isnan(s) && !isnan(best))) { /* np.argmax: the first maximum, NaN wins */
+                best = s;
+                j = c;
+            }
+        }
+        if (!(best > conf_thres))
+            continue;
+        float hw = p[2] / 2, hh = p[3] / 2;
+        cand[m++] = (Cand){p[0] - hw, p[1] - hh, p[0] + hw, p[1] + hh, best, (float)j, i};
+    }
+    Py_ssize_t candidates = m;
+    qsort(cand, m, sizeof(Cand), by_score);
+    if (m > max_nms) {
+        cut_nms = 1;
+        m = max_nms;
+    }
+    for (Py_ssize_t i = 0; i < m; i++) {
+        if (gone[i])
+            continue;
+        const Cand *a = cand + i;
+        if (kept == max_det) {
+            cut_det = 1;
+            break;
+        }
+        float *o = out + kept * 6;
+        o[0] = a->x1; o[1] = a->y1; o[2] = a->x2; o[3] = a->y2; o[4] = a->conf; o[5] = a->cls;
+        kept++;
+        /* In double, from the class-offset float32 corners, as nms_boxes hands them to cv2.dnn.NMSBoxes. An
+         * empty (or NaN) box has an undefined IoU: it suppresses nothing and nothing suppresses it. */
+        float off_a = agnostic ? 0.0f : a->cls * MAX_WH;
+        double ax1 = (float)(a->x1 + off_a), ay1 = (float)(a->y1 + off_a);
+        double ax2 = (float)(a->x2 + off_a), ay2 = (float)(a->y2 + off_a);
+        if (!(ax2 - ax1 > 0 && ay2 - ay1 > 0))
+            continue;
+        double area_a = (ax2 - ax1) * (ay2 - ay1);
+        for (Py_ssize_t t = i + 1; t < m; t++) {
+            if (gone[t])
+                continue;
+            const Cand *b = cand + t;
+            float off_b = agnostic ? 0.0f : b->cls * MAX_WH;
+            double bx1 = (float)(b->x1 + off_b), by1 = (float)(b->y1 + off_b);
+            double bx2 = (float)(b->x2 + off_b), by2 = (float)(b->y2 + off_b);
+            if (!(bx2 - bx1 > 0 && by2 - by1 > 0))
+                continue;
+            double iw = fmin(ax2, bx2) - fmax(ax1, bx1), ih = fmin(ay2, by2) - fmax(ay1, by1);
+            if (iw <= 0 || ih <= 0)
+                continue;
+            double inter = iw * ih;
+            double iou = inter / (area_a + (bx2 - bx1) * (by2 - by1) - inter);
+            if (iou > iou_d)
+                gone[t] = 1;
+        }
+    }
+    result = Py_BuildValue("nnii", kept, candidates, cut_nms, cut_det);
+done:
+    PyMem_Free(cand);
+    PyMem_Free(gone);
+    PyBuffer_Release(&rv);
+    PyBuffer_Release(&ov);
+    return result;
+}
+
+/* ---- coarse stereo search ------------------------------------------------------------------------------ */
+
+/* One source row's grey (OpenCV's BGR2GRAY weights, times wscale) from column c0, n pixels. */
+HOT static void grey_row(const unsigned char *restrict p, Py_ssize_t n, float wscale, float *restrict g)
+{
+    const float wb = 0.114f * wscale, wg = 0.587f * wscale, wr = 0.299f * wscale;
+    for (Py_ssize_t x = 0; x < n; x++) /* stride-3 loads: the compiler deinterleaves them */
+        g[x] = wb * (float)p[3 * x] + wg * (float)p[3 * x + 1] + wr * (float)p[3 * x + 2];
+}
+
+/* out (h, w) with rows `pitch` floats apart: the grey of each s x s block of im from (r0, c0), averaged.
+ * g (w * s floats) is scratch. */
+HOT static void block_grey(const Image *im, Py_ssize_t r0, Py_ssize_t c0, Py_ssize_t h, Py_ssize_t w,
+                           Py_ssize_t pitch, int s, float *restrict g, float *restrict out)
+{
+    const float norm = 1.0f / (float)(s * s);
+    for (Py_ssize_t y = 0; y < h; y++) {
+        float *restrict o = out + y * pitch;
+        for (Py_ssize_t x = 0; x < w; x++)
+            o[x] = 0.0f;
+        for (int dy = 0; dy < s; dy++) {
+            grey_row(im->data + (r0 + y * s + dy) * im->row + 3 * c0, w * s, norm, g);
+            if (s == 2) {
+                for (Py_ssize_t x = 0; x < w; x++)
+                    o[x] += g[2 * x] + g[2 * x + 1];
+            } else {
+                for (Py_ssize_t x = 0; x < w; x++)
+                    for (int dx = 0; dx < s; dx++)
+                        o[x] += g[x * s + dx];
+            }
+        }
+    }
+}
+
+/* cv2.TM_CCOEFF_NORMED of template T (th, tw) at each of the n offsets along strip S (th, sw), sw >= tw + np - 1
+ * where np = PADDED(n), n rounded up to a whole CHUNK (the columns past tw + n - 1 are zero: the offsets they
+ * serve are computed and dropped, so the inner loop has no remainder). T is centred in place. row (np floats)
+ * and cross, cs, cq (n, sw, sw doubles) are scratch. */
+HOT static void ncc_scores(float *restrict T, Py_ssize_t th, Py_ssize_t tw, const float *restrict S, Py_ssize_t sw,
+                           Py_ssize_t n, float *restrict scores, float *restrict row, double *restrict cross,
+                           double *restrict cs, double *restrict cq)
+{
+    Py_ssize_t N = th * tw, np8 = PADDED(n);
+    double tsum = 0.0, tv = 0.0;
+    for (Py_ssize_t i = 0; i < N; i++)
+        tsum += T[i];
+    float tmean = (float)(tsum / (double)N);
+    for (Py_ssize_t i = 0; i < N; i++) {
+        T[i] -= tmean;
+        tv += (double)T[i] * T[i];
+    }
+    if (sqrt(tv) < DBL_EPSILON) { /* a flat template: cv2 (5.x) scores every offset 0 */
+        for (Py_ssize_t k = 0; k < n; k++)
+            scores[k] = 0.0f;
+        return;
+    }
+    memset(cross, 0, n * sizeof(double));
+    memset(cs, 0, sw * sizeof(double));
+    memset(cq, 0, sw * sizeof(double));
+    for (Py_ssize_t y = 0; y < th; y++) {
+        const float *t = T + y * tw, *srow = S + y * sw;
+        /* Blocks of CHUNK offsets held in registers across the template row: per template pixel one broadcast
+         * and CHUNK / 8 loads and multiply-adds. */
+        for (Py_ssize_t k0 = 0; k0 < np8; k0 += CHUNK) {
+            v8 acc[CHUNK / 8] = {{0}};
+            for (Py_ssize_t x = 0; x < tw; x++) {
+                const float tx = t[x];
+                const v8 tb = {tx, tx, tx, tx, tx, tx, tx, tx};
+                const float *sx = srow + x + k0;
+                for (int j = 0; j < CHUNK / 8; j++) {
+                    v8 sv;
+                    memcpy(&sv, sx + 8 * j, sizeof sv);
+                    acc[j] += tb * sv;
+                }
+            }
+            memcpy(row + k0, acc, sizeof acc);
+        }
+        for (Py_ssize_t k = 0; k < n; k++)
+            cross[k] += row[k];
+        for (Py_ssize_t x = 0; x < tw + n - 1; x++) {
+            cs[x] += srow[x];
+            cq[x] += (double)srow[x] * srow[x];
+        }
+    }
+    double s1 = 0.0, s2 = 0.0;
+    for (Py_ssize_t x = 0; x < tw; x++) {
+        s1 += cs[x];
+        s2 += cq[x];
+    }
+    double tnorm = sqrt(tv);
+    for (Py_ssize_t k = 0; k < n; k++) {
+        if (k) {
+            s1 += cs[k + tw - 1] - cs[k - 1];
+            s2 += cq[k + tw - 1] - cq[k - 1];
+        }
+        double wv = s2 - s1 * s1 / (double)N;
+        double t = sqrt(wv > 0 ? wv : 0) * tnorm, num = cross[k];
+        /* cv2's rule for the ratio (templmatch.cpp): rounding can push |num| a little past t */
+        if (fabs(num) < t)
+            scores[k] = (float)(num / t);
+        else if (fabs(num) < t * 1.125)
+            scores[k] = num > 0 ? 1.0f : -1.0f;
+        else
+            scores[k] = 0.0f;
+    }
+}
+
+/* locate._parabola: the sub-sample offset of the peak at k from a parabola through it and its neighbours. */
+static float parabola(const float *sc, Py_ssize_t n, Py_ssize_t k)
+{
+    if (k > 0 && k < n - 1) {
+        float a = sc[k - 1], b = sc[k], c = sc[k + 1];
+        float denom = a - 2 * b + c;
+        if (denom < 0) {
+            float o = 0.5f * (a - c) / denom;
+            return o < -0.5f ? -0.5f : (o > 0.5f ? 0.5f : o);
+        }
+    }
+    return 0.0f;
+}
+
+static PyObject *fp_coarse(PyObject *self, PyObject *args)
+{
+    PyObject *l_obj, *r_obj;
+    Py_ssize_t x0, y0, x1, y1, dmin, dmax;
+    int s;
+    if (!PyArg_ParseTuple(args, "OOnnnninn:coarse", &l_obj, &r_obj, &x0, &y0, &x1, &y1, &s, &dmin, &dmax))
+        return NULL;
+    Py_buffer lv, rv;
+    Image L, R;
+    if (get_image(l_obj, &lv, &L, "left") < 0)
+        return NULL;
+    if (get_image(r_obj, &rv, &R, "right") < 0) {
+        PyBuffer_Release(&lv);
+        return NULL;
+    }
+    PyObject *result = NULL;
+    Py_ssize_t th = y1 - y0, tw = x1 - x0, n = dmax - dmin + 1, sw = tw + PADDED(n) - 1;
+    float *buf = NULL;
+    double *dbuf = NULL;
+    if (s < 1 || th < 1 || tw < 1 || n < 1 || dmin < 0 || x0 - dmax < 0 || y0 < 0 || y1 * s > L.h ||
+        x1 * s > L.w || L.h != R.h || L.w != R.w) {
+        PyErr_Format(PyExc_ValueError, "coarse search box (%zd, %zd, %zd, %zd) at scale %d over disparities "
+                     "%zd..%zd does not fit the %zdx%zd pair", x0, y0, x1, y1, s, dmin, dmax, L.h, L.w);
+        goto done;
+    }
+    buf = PyMem_Calloc(th * tw + th * sw + 2 * sw + sw * s, sizeof(float));
+    dbuf = PyMem_Malloc((n + 2 * sw) * sizeof(double));
+    if (!buf || !dbuf) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    float *T = buf, *S = T + th * tw, *scores = S + th * sw, *row = scores + sw, *grey = row + sw;
+    Py_BEGIN_ALLOW_THREADS
+    block_grey(&L, y0 * s, x0 * s, th, tw, tw, s, grey, T);
+    block_grey(&R, y0 * s, (x0 - dmax) * s, th, tw + n - 1, sw, s, grey, S); /* the padding columns stay 0 */
+    ncc_scores(T, th, tw, S, sw, n, scores, row, dbuf, dbuf + n, dbuf + n + sw);
+    Py_END_ALLOW_THREADS
+    /* As Locator._coarse_reference: the best peak, and the best other local maximum (not within 2 of it). */
+    Py_ssize_t k = 0;
+    for (Py_ssize_t i = 1; i < n; i++)
+        if (scores[i] > scores[k])
+            k = i;
+    float c1 = scores[k], c2 = -INFINITY, lo = scores[0];
+    int any = 0;
+    for (Py_ssize_t i = 1; i < n - 1; i++) {
+        if (i >= k - 2 && i <= k + 2)
+            continue;
+        if (scores[i] >= scores[i - 1] && scores[i] >= scores[i + 1] && (!any || scores[i] > c2)) {
+            c2 = scores[i];
+            any = 1;
+        }
+    }
+    if (!any) {
+        for (Py_ssize_t i = 1; i < n; i++)
+            lo = scores[i] < lo ? scores[i] : lo;
+        c2 = lo;
+    }
+    double d = ((double)dmax - ((double)k + parabola(scores, n, k))) * s;
+    result = Py_BuildValue("ddd", d, (double)c1, (double)c2);
+done:
+    PyMem_Free(buf);
+    PyMem_Free(dbuf);
+    PyBuffer_Release(&lv);
+    PyBuffer_Release(&rv);
+    return result;
+}
+
+/* ---- module -------------------------------------------------------------------------------------------- */
+
+static PyMethodDef methods[] = {
+    {"planes", fp_planes, METH_VARARGS,
+     "planes(src, blob, top, left): src (h, w, 3) uint8 BGR into blob[0, :, top:top+h, left:left+w] as float32 "
+     "RGB / 255."},
+    {"nms", fp_nms, METH_VARARGS,
+     "nms(raw, conf_thres, iou_thres, max_nms, max_det, agnostic, out) -> (kept, candidates, cut_nms, cut_det): "
+     "yolov5 decode + greedy NMS of raw (N, 5+nc) float32 into out (>= max_det, 6) float32."},
+    {"coarse", fp_coarse, METH_VARARGS,
+     "coarse(left, right, x0, y0, x1, y1, s, dmin, dmax) -> (d_px, ncc, runner_up): the NCC disparity search of "
+     "the box (level px) over dmax..dmin; d_px at full resolution."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fastpath",
+                                    "The loop's per-frame kernels around inference, compiled (see _fastpath.c).", -1,
+                                    methods};
+
+PyMODINIT_FUNC PyInit__fastpath(void) { return PyModule_Create(&module); }

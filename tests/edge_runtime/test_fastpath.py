@@ -1,0 +1,149 @@
+"""edge_runtime._fastpath: built here, and held to the numpy/OpenCV reference each kernel replaces.
+
+The letterbox's planes and the NMS are compared on both implementations in test_letterbox.py and
+test_nms.py. Here: the coarse stereo search on sim scenes (the kernel's grey is not rounded to whole levels
+as the reference's cv2 resize and cvtColor are, so the two agree to within a small fraction of a level pixel,
+not bit for bit), the whole coarse pass's reasons, the errors on bad arguments, and the switch.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from calib.sim_rig import sim_calibration, sim_rig
+from edge_runtime import fastpath
+from edge_runtime.locate import Locator, _coarse_scores, _Pair
+from edge_runtime.rectify import Rectifier
+from sim.effects import Conditions
+from sim.scene import SceneConfig
+from sim.stereo import synthesize
+
+RIG = sim_rig("zed2i")
+CAL = sim_calibration(RIG)
+K = fastpath.kernels
+
+
+def test_the_compiled_kernels_are_built_here():
+    """`make` builds them (setup.py); the loop and the bench measure this path, so it must not be missing."""
+    assert K is not None, fastpath.description
+    assert fastpath.use(None) is K and fastpath.use(True) is K and fastpath.use(False) is None
+
+
+def test_coldpick_fastpath_0_selects_the_reference():
+    code = "from edge_runtime import fastpath; print(fastpath.kernels is None, fastpath.description)"
+    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, fastpath.ENV: "0"}, capture_output=True,
+                         text=True, check=True).stdout
+    assert out.startswith("True reference") and "COLDPICK_FASTPATH=0" in out
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    rectifier = Rectifier(CAL)
+    out = []
+    for seed in (1003, 1017, 2011, 2024, 3007, 3030):
+        sample = synthesize(RIG, seed, SceneConfig(distance_m=(1.0, 2.5)), Conditions.preset("cold"))
+        left, right = rectifier.rectify(sample.left, sample.right)
+        boxes = np.array([t.left.xyxy_px for t in sample.truth if not t.left.ignore], np.float64)
+        out.append((left, right, boxes))
+    return out
+
+
+def _searches(locator, pair, boxes):
+    """The (box, level, dmin, dmax) arguments the coarse pass gives the search for each box's inner part."""
+    calls = []
+
+    class Spy:
+        @staticmethod
+        def coarse(left, right, *args):
+            calls.append(args)
+            return K.coarse(left, right, *args)
+
+    locator._kernels = Spy
+    for box in boxes.tolist():
+        locator._coarse_box(pair, box)
+    locator._kernels = K
+    return calls
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_the_coarse_search_matches_the_reference_on_sim_scenes(scenes):
+    locator = Locator(CAL)
+    d_err, ncc_err, runner_err, n = [], [], [], 0
+    for left, right, boxes in scenes:
+        pair = _Pair(left, right)
+        for args in _searches(locator, pair, boxes):
+            s = args[4]
+            d, c1, c2 = K.coarse(left, right, *args)
+            d_ref, c1_ref, c2_ref = _coarse_scores(pair, *args)
+            d_err.append(abs(d - d_ref) / s)  # in the level's pixels, the grid the search works on
+            ncc_err.append(abs(c1 - c1_ref))
+            runner_err.append(abs(c2 - c2_ref))
+            n += 1
+    d_err, ncc_err, runner_err = map(np.array, (d_err, ncc_err, runner_err))
+    print(f"{n} searches: d |err| max {d_err.max():.4f} median {np.median(d_err):.4f} level px; ncc max "
+          f"{ncc_err.max():.4f}, runner-up max {runner_err.max():.4f}")
+    assert n >= 30
+    # The same peak everywhere: a different one would be whole level pixels away.
+    assert d_err.max() < 0.1, d_err.max()
+    assert np.median(d_err) < 0.01, np.median(d_err)
+    assert ncc_err.max() < 0.02 and runner_err.max() < 0.03, (ncc_err.max(), runner_err.max())
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_the_coarse_pass_gives_the_same_reasons_and_near_the_same_faces(scenes):
+    fast, ref = Locator(CAL, fast=True), Locator(CAL, fast=False)
+    same, total = 0, 0
+    for left, right, boxes in scenes:
+        dets = np.column_stack([boxes, np.ones(len(boxes)), np.zeros(len(boxes))])
+        a = fast.locate(left, right, dets, refine=False)
+        b = ref.locate(left, right, dets, refine=False)
+        same += sum(x == y for x, y in zip(a.reason, b.reason))
+        total += len(boxes)
+        both = a.ok & b.ok
+        assert np.abs(a.xyz_world_m[both] - b.xyz_world_m[both]).max() < 0.005  # m: 0.1 px at level 1, 2 m
+        np.testing.assert_allclose(a.confidence, b.confidence, atol=0.02)
+    assert same >= total - 1, (same, total)  # a confidence at a bar may tip one box
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_a_flat_template_scores_zero_everywhere_as_cv2_does():
+    img = np.full((64, 256, 3), 90, np.uint8)
+    right = np.random.default_rng(1).integers(0, 256, img.shape, dtype=np.uint8)
+    d, c1, c2 = K.coarse(img, right, 100, 10, 140, 40, 1, 5, 60)
+    d_ref, c1_ref, c2_ref = _coarse_scores(_Pair(img, right), 100, 10, 140, 40, 1, 5, 60)
+    assert (c1, c2) == (c1_ref, c2_ref) == (0.0, 0.0)  # so the coarse pass calls it low-texture
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+@pytest.mark.parametrize("call, match", [
+    (lambda: K.coarse(np.zeros((40, 40), np.uint8), np.zeros((40, 40, 3), np.uint8), 20, 2, 30, 10, 1, 1, 10),
+     "left must be an \\(H, W, 3\\) uint8"),
+    (lambda: K.coarse(np.zeros((40, 40, 3), np.float32), np.zeros((40, 40, 3), np.uint8), 20, 2, 30, 10, 1, 1, 10),
+     "left must be an \\(H, W, 3\\) uint8"),
+    (lambda: K.coarse(np.zeros((40, 40, 3), np.uint8), np.zeros((40, 40, 3), np.uint8), 5, 2, 30, 10, 1, 1, 10),
+     "does not fit the 40x40 pair"),
+    (lambda: K.coarse(np.zeros((40, 40, 3), np.uint8)[:, ::2], np.zeros((40, 20, 3), np.uint8), 15, 2, 18, 10, 1,
+                      1, 10), "packed BGR pixels"),
+    (lambda: K.planes(np.zeros((400, 640, 3), np.uint8), np.zeros((1, 3, 384, 640), np.float32), 0, 0),
+     "does not fit the 384x640 blob"),
+    (lambda: K.planes(np.zeros((4, 4, 3), np.uint8), np.zeros((1, 3, 8, 8), np.float64), 0, 0),
+     "blob must be a 4-d float32"),
+    (lambda: K.nms(np.zeros((10, 5), np.float32), 0.25, 0.45, 100, 10, False, np.zeros((10, 6), np.float32)),
+     "nc >= 1"),
+    (lambda: K.nms(np.zeros((10, 6), np.float32), 0.25, 0.45, 100, 20, False, np.zeros((10, 6), np.float32)),
+     "out must be"),
+])
+def test_bad_arguments_raise_an_error_that_names_them(call, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        call()
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_a_read_only_blob_is_refused():
+    blob = np.zeros((1, 3, 8, 8), np.float32)
+    blob.flags.writeable = False
+    with pytest.raises(TypeError, match="writable float32"):
+        K.planes(np.zeros((4, 4, 3), np.uint8), blob, 0, 0)
