@@ -146,7 +146,8 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
         "",
         f"Measured {m['date_utc']} UTC on {m['cpu']}, pinned to cores {m['cores_pinned']} "
         f"(`sched_setaffinity`), ONNX Runtime {m['onnxruntime']} with {m['ort_threads']} intra-op threads, "
-        f"OpenCV {m['opencv']}, numpy {m['numpy']}. Load average {m['loadavg_1m_at_start']} at the start and "
+        f"OpenCV {m['opencv']}, numpy {m['numpy']}; the per-frame kernels {m.get('kernels', 'n/a')}. "
+        f"Load average {m['loadavg_1m_at_start']} at the start and "
         f"{m.get('loadavg_1m_at_end', 'n/a')} at the end of the run. {m.get('note', '')}".rstrip(),
         "",
         "## Headline",

@@ -96,8 +96,11 @@ def machine(cores: list[int], threads: int) -> dict[str, Any]:
         pass
     import cv2
 
+    from edge_runtime import fastpath
+
     return {
         "cpu": model, "cores_pinned": cores, "ort_threads": threads, "cpus_online": os.cpu_count(),
+        "kernels": fastpath.description,  # the compiled per-frame kernels, or the numpy/OpenCV reference
         "loadavg_1m_at_start": round(os.getloadavg()[0], 2), "python": platform.python_version(),
         "onnxruntime": ort.__version__, "opencv": cv2.__version__, "numpy": np.__version__,
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),

@@ -162,6 +162,9 @@ def build_perception(config: Config) -> Perception:
     locator = loop_locator(config, calibration, detector.meta.boxes)
     log.info("locate: %s boxes (%s), front-face narrowing %s", detector.meta.boxes,
              f"stereo.narrow = {config.stereo.narrow}", "on" if locator.narrow else "off")
+    from edge_runtime import fastpath
+
+    (log.info if fastpath.kernels is not None else log.warning)("per-frame kernels: %s", fastpath.description)
     return Perception(Rectifier(calibration), detector, locator, config.model)
 
 

@@ -226,7 +226,8 @@ class HostLink:
         self._known_t = 0.0
         self._known_at_rest = False
         self._newest_motion = 0  # SEQ of the last motion the MCU acknowledged if a MOVE_TO (0 for HOME)
-        self._recent: deque[tuple[float, str, str]] = deque(maxlen=2 * RECENT_FRAMES)
+        # (time, "tx"/"rx", message): described only when dumped, not on every frame sent or received
+        self._recent: deque[tuple[float, str, Message]] = deque(maxlen=2 * RECENT_FRAMES)
         self._faults_logged = {name: 0 for name in FAULT_COUNTERS}
         self._faults_logged_t = time.monotonic()
         self._closed = False
@@ -393,7 +394,7 @@ class HostLink:
     def recent_frames(self) -> list[str]:
         """The last frames each way, decoded, oldest first (heartbeats left out)."""
         with self._cond:
-            return [f"{t:12.3f} {d} {text}" for t, d, text in self._recent]
+            return [f"{t:12.3f} {d} {codec.describe(msg)}" for t, d, msg in self._recent]
 
     @property
     def reset_count(self) -> int:
@@ -506,7 +507,7 @@ class HostLink:
                 with self._cond:  # recorded before the write, so the dump never shows a reply before its command
                     self.stats.frames_tx += 1
                     if msg.spec.kind != "heartbeat":
-                        self._recent.append((time.monotonic(), "tx", codec.describe(msg)))
+                        self._recent.append((time.monotonic(), "tx", msg))
             try:
                 self.port.write(wire)
                 self.last_write_s = time.monotonic()
@@ -552,7 +553,7 @@ class HostLink:
                 self._lost, restored = False, True
             kind = msg.spec.kind
             if kind != "heartbeat":
-                self._recent.append((now, "rx", codec.describe(msg)))
+                self._recent.append((now, "rx", msg))
             if kind == "reply":
                 if msg.seq == self._inflight_seq and self._reply is None:
                     self._reply = msg
