@@ -40,7 +40,7 @@
 #define MAX_WH 7680.0f /* nms.MAX_WH: class offset in px */
 
 typedef float v8 __attribute__((vector_size(32))); /* GCC/clang vectors: one AVX register, or two SSE ones */
-#define CHUNK 32                                  /* offsets per register block of the NCC search */
+#define CHUNK 40                                  /* offsets per register block of the NCC search */
 #define PADDED(n) (((n) + CHUNK - 1) / CHUNK * CHUNK)
 
 /* ---- arguments --------------------------------------------------------------------------------------- */
@@ -416,7 +416,7 @@ static PyObject *fp_coarse(PyObject *self, PyObject *args)
                      "%zd..%zd does not fit the %zdx%zd pair", x0, y0, x1, y1, s, dmin, dmax, L.h, L.w);
         goto done;
     }
-    buf = PyMem_Calloc(th * tw + th * sw + 2 * sw + sw * s, sizeof(float));
+    buf = PyMem_Malloc((th * tw + th * sw + 2 * sw + sw * s) * sizeof(float));
     dbuf = PyMem_Malloc((n + 2 * sw) * sizeof(double));
     if (!buf || !dbuf) {
         PyErr_NoMemory();
@@ -425,7 +425,9 @@ static PyObject *fp_coarse(PyObject *self, PyObject *args)
     float *T = buf, *S = T + th * tw, *scores = S + th * sw, *row = scores + sw, *grey = row + sw;
     Py_BEGIN_ALLOW_THREADS
     block_grey(&L, y0 * s, x0 * s, th, tw, tw, s, grey, T);
-    block_grey(&R, y0 * s, (x0 - dmax) * s, th, tw + n - 1, sw, s, grey, S); /* the padding columns stay 0 */
+    block_grey(&R, y0 * s, (x0 - dmax) * s, th, tw + n - 1, sw, s, grey, S);
+    for (Py_ssize_t y = 0; y < th; y++) /* the padding columns: offsets computed and dropped, over zeros */
+        memset(S + y * sw + tw + n - 1, 0, (sw - (tw + n - 1)) * sizeof(float));
     ncc_scores(T, th, tw, S, sw, n, scores, row, dbuf, dbuf + n, dbuf + n + sw);
     Py_END_ALLOW_THREADS
     /* As Locator._coarse_reference: the best peak, and the best other local maximum (not within 2 of it). */

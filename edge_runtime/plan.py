@@ -31,6 +31,7 @@ The sequence (every point is checked against the envelope before its move is sen
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -202,17 +203,17 @@ def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, w
     # The travel plane sits a standoff in front of the nearest face seen, so sideways moves clear the stack.
     travel_y_m = max(float(xyz_world_m[good, 1].min()) - planner.standoff_m, workspace.y_m[0])
     pickable = []
-    for i in np.flatnonzero(sure):
+    faces = xyz_world_m.tolist()  # Python floats: this runs on every frame, right after inference
+    for i in np.flatnonzero(sure).tolist():
         if blocked is not None and blocked[i]:
             choice.blocked += 1
             continue
-        face = xyz_world_m[i]
-        if any(np.linalg.norm(face - s) <= planner.skip_radius_m for s in skipped_world_m):
+        x, y, z = face = faces[i]
+        if any(math.dist(face, s) <= planner.skip_radius_m for s in skipped_world_m):
             choice.skipped_before += 1
             continue
-        standoff = face - np.array([0.0, planner.standoff_m, 0.0])
-        contact = face + np.array([0.0, planner.press_m, 0.0])
-        travel = np.array([face[0], min(travel_y_m, standoff[1]), face[2]])
+        standoff, contact = (x, y - planner.standoff_m, z), (x, y + planner.press_m, z)
+        travel = (x, min(travel_y_m, standoff[1]), z)
         if not all(workspace.contains(p) for p in (standoff, contact, travel)):
             choice.outside_envelope += 1
             continue
