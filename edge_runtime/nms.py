@@ -100,14 +100,16 @@ def non_max_suppression(
     multi_label = multi_label and nc > 1
     kernels = fastpath.use(fast) if not multi_label and classes is None else None
     out = []
+    if kernels is not None:
+        for x in raw:
+            stats.images += 1
+            out.append(_one_image_compiled(kernels, x, conf_thres, iou_thres, agnostic, max_det, max_nms, stats))
+        return out
     with np.errstate(invalid="ignore", divide="ignore"):
         for x in raw:
             stats.images += 1
-            if kernels is not None:
-                out.append(_one_image_compiled(kernels, x, conf_thres, iou_thres, agnostic, max_det, max_nms, stats))
-            else:
-                out.append(_one_image(x, nc, conf_thres, iou_thres, classes, agnostic, max_det, multi_label,
-                                      max_nms, stats))
+            out.append(_one_image(x, nc, conf_thres, iou_thres, classes, agnostic, max_det, multi_label, max_nms,
+                                  stats))
     return out
 
 
