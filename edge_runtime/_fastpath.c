@@ -10,11 +10,11 @@
  *   nms(raw, conf_thres, iou_thres, max_nms, max_det, agnostic, out) -> (kept, candidates, cut_nms, cut_det)
  *       yolov5 decode (obj > conf, score = obj * best class, xywh -> xyxy) and greedy NMS (torchvision's rule)
  *       of one image's (N, 5+nc) predictions into out (max_det, 6). Reference: nms._one_image.
- *   coarse(left, right, x0, y0, x1, y1, s, dmin, dmax) -> (d_level, ncc, runner_up) or None
- *       the coarse stereo search of one box: both eyes made grey and box-averaged by s, then the normalized
- *       cross-correlation (cv2.TM_CCOEFF_NORMED) of the template along the right eye's rows over the
- *       disparities dmax .. dmin (level px), its best peak (parabolic sub-sample) and its best other local
- *       peak. Reference: locate.Locator._coarse_reference.
+ *   coarse(left, right, x0, y0, x1, y1, s, dmin, dmax) -> (d_px, ncc, runner_up)
+ *       the coarse stereo search of one box (level px, scale s): both eyes made grey and box-averaged by s,
+ *       then the normalized cross-correlation (cv2.TM_CCOEFF_NORMED) of the template along the right eye's
+ *       rows over the disparities dmax .. dmin, its best peak (parabolic sub-sample, returned in full-res
+ *       px) and the best other local peak. Reference: locate._coarse_scores.
  *
  * Arguments are anything with the buffer protocol (numpy arrays); images may have any row stride (a view of
  * one half of a side-by-side frame) but their pixels must be packed (pixel stride 3, channel stride 1).
@@ -430,7 +430,7 @@ static PyObject *fp_coarse(PyObject *self, PyObject *args)
         memset(S + y * sw + tw + n - 1, 0, (sw - (tw + n - 1)) * sizeof(float));
     ncc_scores(T, th, tw, S, sw, n, scores, row, dbuf, dbuf + n, dbuf + n + sw);
     Py_END_ALLOW_THREADS
-    /* As Locator._coarse_reference: the best peak, and the best other local maximum (not within 2 of it). */
+    /* As locate._coarse_scores: the best peak, and the best other local maximum (not within 2 of it). */
     Py_ssize_t k = 0;
     for (Py_ssize_t i = 1; i < n; i++)
         if (scores[i] > scores[k])
