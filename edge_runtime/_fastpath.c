@@ -272,8 +272,8 @@ done:
 
 /* ---- coarse stereo search ------------------------------------------------------------------------------ */
 
-/* One source row's grey (OpenCV's BGR2GRAY weights, times wscale) from column c0, n pixels. */
-HOT static void grey_row(const unsigned char *restrict p, Py_ssize_t n, float wscale, float *restrict g)
+/* The grey (OpenCV's BGR2GRAY weights, times wscale) of n BGR pixels p, each channel the sum of s rows. */
+HOT static void grey_row(const unsigned short *restrict p, Py_ssize_t n, float wscale, float *restrict g)
 {
     const float wb = 0.114f * wscale, wg = 0.587f * wscale, wr = 0.299f * wscale;
     for (Py_ssize_t x = 0; x < n; x++) /* stride-3 loads: the compiler deinterleaves them */
@@ -281,24 +281,35 @@ HOT static void grey_row(const unsigned char *restrict p, Py_ssize_t n, float ws
 }
 
 /* out (h, w) with rows `pitch` floats apart: the grey of each s x s block of im from (r0, c0), averaged.
- * g (w * s floats) is scratch. */
+ * The block's s rows are summed first, channel by channel (exact in 16 bits: coarse() takes s <= 64), so
+ * the grey is computed once per block row rather than once per source row. g (w * s floats) and v
+ * (3 * w * s) are scratch. */
 HOT static void block_grey(const Image *im, Py_ssize_t r0, Py_ssize_t c0, Py_ssize_t h, Py_ssize_t w,
-                           Py_ssize_t pitch, int s, float *restrict g, float *restrict out)
+                           Py_ssize_t pitch, int s, float *restrict g, unsigned short *restrict v,
+                           float *restrict out)
 {
     const float norm = 1.0f / (float)(s * s);
+    const Py_ssize_t n = 3 * w * s;
     for (Py_ssize_t y = 0; y < h; y++) {
         float *restrict o = out + y * pitch;
-        for (Py_ssize_t x = 0; x < w; x++)
-            o[x] = 0.0f;
-        for (int dy = 0; dy < s; dy++) {
-            grey_row(im->data + (r0 + y * s + dy) * im->row + 3 * c0, w * s, norm, g);
-            if (s == 2) {
-                for (Py_ssize_t x = 0; x < w; x++)
-                    o[x] += g[2 * x] + g[2 * x + 1];
-            } else {
-                for (Py_ssize_t x = 0; x < w; x++)
-                    for (int dx = 0; dx < s; dx++)
-                        o[x] += g[x * s + dx];
+        const unsigned char *restrict row = im->data + (r0 + y * s) * im->row + 3 * c0;
+        for (Py_ssize_t i = 0; i < n; i++)
+            v[i] = row[i];
+        for (int dy = 1; dy < s; dy++) {
+            const unsigned char *restrict next = row + dy * im->row;
+            for (Py_ssize_t i = 0; i < n; i++)
+                v[i] += next[i];
+        }
+        grey_row(v, w * s, norm, g);
+        if (s == 2) {
+            for (Py_ssize_t x = 0; x < w; x++)
+                o[x] = g[2 * x] + g[2 * x + 1];
+        } else {
+            for (Py_ssize_t x = 0; x < w; x++) {
+                float acc = 0.0f;
+                for (int dx = 0; dx < s; dx++)
+                    acc += g[x * s + dx];
+                o[x] = acc;
             }
         }
     }
@@ -410,22 +421,24 @@ static PyObject *fp_coarse(PyObject *self, PyObject *args)
     Py_ssize_t th = y1 - y0, tw = x1 - x0, n = dmax - dmin + 1, sw = tw + PADDED(n) - 1;
     float *buf = NULL;
     double *dbuf = NULL;
-    if (s < 1 || th < 1 || tw < 1 || n < 1 || dmin < 0 || x0 - dmax < 0 || y0 < 0 || y1 * s > L.h ||
+    if (s < 1 || s > 64 || th < 1 || tw < 1 || n < 1 || dmin < 0 || x0 - dmax < 0 || y0 < 0 || y1 * s > L.h ||
         x1 * s > L.w || L.h != R.h || L.w != R.w) {
         PyErr_Format(PyExc_ValueError, "coarse search box (%zd, %zd, %zd, %zd) at scale %d over disparities "
                      "%zd..%zd does not fit the %zdx%zd pair", x0, y0, x1, y1, s, dmin, dmax, L.h, L.w);
         goto done;
     }
-    buf = PyMem_Malloc((th * tw + th * sw + 2 * sw + sw * s) * sizeof(float));
+    /* floats: T, S, scores and row (sw each at most), the grey scratch (sw * s); then 3 * sw * s u16 */
+    buf = PyMem_Malloc((th * tw + th * sw + 2 * sw + sw * s) * sizeof(float) + 3 * sw * s * sizeof(unsigned short));
     dbuf = PyMem_Malloc((n + 2 * sw) * sizeof(double));
     if (!buf || !dbuf) {
         PyErr_NoMemory();
         goto done;
     }
     float *T = buf, *S = T + th * tw, *scores = S + th * sw, *row = scores + sw, *grey = row + sw;
+    unsigned short *sums = (unsigned short *)(grey + sw * s);
     Py_BEGIN_ALLOW_THREADS
-    block_grey(&L, y0 * s, x0 * s, th, tw, tw, s, grey, T);
-    block_grey(&R, y0 * s, (x0 - dmax) * s, th, tw + n - 1, sw, s, grey, S);
+    block_grey(&L, y0 * s, x0 * s, th, tw, tw, s, grey, sums, T);
+    block_grey(&R, y0 * s, (x0 - dmax) * s, th, tw + n - 1, sw, s, grey, sums, S);
     for (Py_ssize_t y = 0; y < th; y++) /* the padding columns: offsets computed and dropped, over zeros */
         memset(S + y * sw + tw + n - 1, 0, (sw - (tw + n - 1)) * sizeof(float));
     ncc_scores(T, th, tw, S, sw, n, scores, row, dbuf, dbuf + n, dbuf + n + sw);
