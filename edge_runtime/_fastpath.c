@@ -144,6 +144,11 @@ static PyObject *fp_planes(PyObject *self, PyObject *args)
 typedef struct {
     float x1, y1, x2, y2, conf, cls;
     Py_ssize_t index; /* row in raw: the tie-break that makes the sort stable */
+    /* The corners with the class offset, in double from float32, as nms_boxes hands them to
+     * cv2.dnn.NMSBoxes; the area, and whether the box is solid (an empty or NaN box has an undefined IoU:
+     * it suppresses nothing and nothing suppresses it). Set once per candidate, read by every pair. */
+    double ox1, oy1, ox2, oy2, area;
+    int solid;
 } Cand;
 
 static int by_score(const void *pa, const void *pb)
@@ -216,7 +221,15 @@ static PyObject *fp_nms(PyObject *self, PyObject *args)
         if (!(best > conf_thres))
             continue;
         float hw = p[2] / 2, hh = p[3] / 2;
-        cand[m++] = (Cand){p[0] - hw, p[1] - hh, p[0] + hw, p[1] + hh, best, (float)j, i};
+        Cand *c = cand + m++;
+        *c = (Cand){p[0] - hw, p[1] - hh, p[0] + hw, p[1] + hh, best, (float)j, i, 0, 0, 0, 0, 0, 0};
+        float off = agnostic ? 0.0f : c->cls * MAX_WH;
+        c->ox1 = (float)(c->x1 + off);
+        c->oy1 = (float)(c->y1 + off);
+        c->ox2 = (float)(c->x2 + off);
+        c->oy2 = (float)(c->y2 + off);
+        c->solid = c->ox2 - c->ox1 > 0 && c->oy2 - c->oy1 > 0;
+        c->area = (c->ox2 - c->ox1) * (c->oy2 - c->oy1);
     }
     Py_ssize_t candidates = m;
     qsort(cand, m, sizeof(Cand), by_score);
@@ -235,29 +248,17 @@ static PyObject *fp_nms(PyObject *self, PyObject *args)
         float *o = out + kept * 6;
         o[0] = a->x1; o[1] = a->y1; o[2] = a->x2; o[3] = a->y2; o[4] = a->conf; o[5] = a->cls;
         kept++;
-        /* In double, from the class-offset float32 corners, as nms_boxes hands them to cv2.dnn.NMSBoxes. An
-         * empty (or NaN) box has an undefined IoU: it suppresses nothing and nothing suppresses it. */
-        float off_a = agnostic ? 0.0f : a->cls * MAX_WH;
-        double ax1 = (float)(a->x1 + off_a), ay1 = (float)(a->y1 + off_a);
-        double ax2 = (float)(a->x2 + off_a), ay2 = (float)(a->y2 + off_a);
-        if (!(ax2 - ax1 > 0 && ay2 - ay1 > 0))
+        if (!a->solid)
             continue;
-        double area_a = (ax2 - ax1) * (ay2 - ay1);
         for (Py_ssize_t t = i + 1; t < m; t++) {
-            if (gone[t])
-                continue;
             const Cand *b = cand + t;
-            float off_b = agnostic ? 0.0f : b->cls * MAX_WH;
-            double bx1 = (float)(b->x1 + off_b), by1 = (float)(b->y1 + off_b);
-            double bx2 = (float)(b->x2 + off_b), by2 = (float)(b->y2 + off_b);
-            if (!(bx2 - bx1 > 0 && by2 - by1 > 0))
+            if (gone[t] || !b->solid)
                 continue;
-            double iw = fmin(ax2, bx2) - fmax(ax1, bx1), ih = fmin(ay2, by2) - fmax(ay1, by1);
+            double iw = fmin(a->ox2, b->ox2) - fmax(a->ox1, b->ox1), ih = fmin(a->oy2, b->oy2) - fmax(a->oy1, b->oy1);
             if (iw <= 0 || ih <= 0)
                 continue;
             double inter = iw * ih;
-            double iou = inter / (area_a + (bx2 - bx1) * (by2 - by1) - inter);
-            if (iou > iou_d)
+            if (inter / (a->area + b->area - inter) > iou_d)
                 gone[t] = 1;
         }
     }
