@@ -6,14 +6,30 @@ follow yolov5's rule (2 x Conv MACs, one image, at the model's own input size): 
 metadata (`conv_gflops`, written by bench.variants), else counted from the graph when the onnx package is
 installed, else unknown. floor_ms = GFLOPs / (GFLOP/s) x 1000 is what the model would take if every FLOP ran
 at sgemm speed; fraction_of_floor = floor_ms / measured ms.
+
+The machine's wake-up floor under the link stage (wake_round_trip): a 20-byte ping over a raw pty to a
+child process that echoes it, the way the loop's command goes to the emulator process, once back to back
+and once after a busy gap as long as a frame's inference (the echoing process has slept through it, as the
+emulator has). The time inside the writer's write() and the round trip are what any command costs on this
+machine before the protocol does anything (docs/benchmarks.md, "Beyond inference", has this machine's).
 """
 
 from __future__ import annotations
 
+import os
+import select
+import subprocess
+import sys
 import time
+import tty
 from pathlib import Path
 
 import numpy as np
+
+# The echo at the pty's far end: read what comes, write it back, stop when the other end closes.
+_ECHO = ("import os, sys\nfd = int(sys.argv[1])\nwhile True:\n    try:\n        d = os.read(fd, 256)\n"
+         "    except OSError:  # EIO once the other end is closed\n        break\n    if not d:\n        break\n"
+         "    os.write(fd, d)\n")
 
 
 def sgemm_gflops(n: int = 1024, runs: int = 12) -> dict[str, float]:
@@ -62,3 +78,46 @@ def _dq_weight_shape(proto, name: str, inits: dict[str, list[int]]) -> list[int]
         if node.op_type == "DequantizeLinear" and node.output[0] == name:
             return inits.get(node.input[0])
     return None
+
+
+def wake_round_trip(gap_s: float = 0.015, pings: int = 100) -> dict[str, float]:
+    """p50 ms of write() and of the round trip of a 20-byte pty ping to an echoing child process.
+
+    "warm": pings back to back; "after_gap": each after `gap_s` of busy work in this process (the child has
+    been asleep that long, as the emulator is between a loop's commands).
+    """
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    child = subprocess.Popen([sys.executable, "-c", _ECHO, str(master)], pass_fds=(master,))
+    os.close(master)
+    ping = bytes(range(20))
+    out: dict[str, float] = {"gap_ms": round(gap_s * 1e3, 1), "pings": pings}
+    try:
+        for name, gap in (("warm", 0.0), ("warm", 0.0), ("after_gap", gap_s)):  # the first warm pass warms up
+            write_ms, rtt_ms = [], []
+            for _ in range(pings):
+                t_gap = time.perf_counter()
+                while time.perf_counter() - t_gap < gap:
+                    pass
+                t0 = time.perf_counter()
+                os.write(slave, ping)
+                t1 = time.perf_counter()
+                got = b""
+                while len(got) < len(ping):
+                    if not select.select([slave], [], [], 2.0)[0]:
+                        raise TimeoutError("the echo process did not answer within 2 s")
+                    got += os.read(slave, 256)
+                t2 = time.perf_counter()
+                write_ms.append((t1 - t0) * 1e3)
+                rtt_ms.append((t2 - t0) * 1e3)
+            out[f"{name}_write_ms"] = round(float(np.median(write_ms)), 3)
+            out[f"{name}_rtt_ms"] = round(float(np.median(rtt_ms)), 3)
+    finally:
+        os.close(slave)  # end of file at the child's end
+        try:
+            child.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+    return out

@@ -169,6 +169,11 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
         f"| peak RSS of the loop process | {_f(h['rss_mb'], 0, ' MB')} |",
         f"| process start to first command | {_f(h['first_command_s'], 2, ' s')} |",
         f"| sgemm floor (numpy float32, best of 12) | {_f(h['sgemm_gflops'])} GFLOP/s |",
+        *([f"| wake-up floor: a pty ping to a process asleep for {_f(h['wake_floor']['gap_ms'], 1)} ms, p50 "
+           f"write / round trip | {_f(h['wake_floor']['after_gap_write_ms'], 3)} / "
+           f"{_f(h['wake_floor']['after_gap_rtt_ms'], 3)} ms (back to back: "
+           f"{_f(h['wake_floor']['warm_write_ms'], 3)} / {_f(h['wake_floor']['warm_rtt_ms'], 3)} ms) |"]
+          if h.get("wake_floor") else []),
     ]
     if "s_all_int8_640" in h:
         s = h["s_all_int8_640"]
@@ -233,6 +238,15 @@ def _overhead_section(r: dict[str, Any]) -> str:
         text.append(f"The end-to-end span ends at the MCU's ACK of the frame's command; up to the command written "
                     f"to the port it is {tw:.1f} ms p50 (ratio {tw / h['bare_infer_ms']['p50']:.3f}), so the MCU's "
                     f"round trip (here the emulator process on a pty) is {e2e - tw:.2f} ms of it.")
+    wake = r.get("wake_floor")
+    if wake:
+        text.append(f"Part of the link stage ({loop['stage_ms']['link']['p50']:.2f} ms p50) is the machine's, not "
+                    f"the protocol's: the emulator has slept through the frame's inference, and a bare 20-byte ping "
+                    f"over a pty to a process asleep for {wake['gap_ms']:.1f} ms costs "
+                    f"{wake['after_gap_write_ms']:.3f} ms inside write() and {wake['after_gap_rtt_ms']:.3f} ms for "
+                    f"the round trip (back to back: {wake['warm_write_ms']:.3f} and {wake['warm_rtt_ms']:.3f} ms), "
+                    f"measured in the same run (bench.floor.wake_round_trip). A real MCU is another device, so on "
+                    f"the edge box this wake-up is not the host's to pay, but a USB serial link has its own.")
     loc = loop["stage_ms"]["locate"]["p50"]
     if loop["detections_per_frame"]:
         text.append(f"Locate finds a coarse face for each of {loop['detections_per_frame']:.1f} detections a frame "

@@ -219,6 +219,8 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
     loop = loop_run(opts.model, frames, opts, between=lambda: bare.run(opts.peer_frames // ROUNDS + 1),
                     rounds=ROUNDS)
     result["loop"] = loop
+    progress("wake-up floor: a pty ping to a process asleep for one inference")
+    result["wake_floor"] = floor.wake_round_trip(gap_s=loop["stage_ms"]["infer"]["p50"] / 1e3)
     if opts.overlap:
         progress("loop with capture+rectify overlapped in a second thread")
         result["loop_overlap"] = loop_run(opts.model, frames, opts, overlap=True)
@@ -326,6 +328,7 @@ def headline(r: dict[str, Any]) -> dict[str, Any]:
         "first_command_s": r.get("first_command", {}).get("first_command_s"),
         "peers": {k: {"p50": v["p50"], "ratio": v["ratio"]} for k, v in r["peers"].items()},
         "sgemm_gflops": r["sgemm_gflops"]["best"],
+        "wake_floor": r.get("wake_floor"),  # older bench.json files have none
     }
     if "loop_overlap" in r:
         h["overlap"] = {"e2e_p50": r["loop_overlap"]["e2e_ms"]["p50"], "fps": r["loop_overlap"]["fps"]}

@@ -59,6 +59,7 @@ def test_json_headline_is_the_last_line(tiny_run):
     assert set(head["peers"]) == {"bare_ort", "opencv_dnn", "naive"}
     assert all(p["p50"] > 0 and p["ratio"] > 0 for p in head["peers"].values())
     assert head["fps"] > 0 and head["rss_mb"] > 50 and head["first_command_s"] > 0
+    assert 0 < head["wake_floor"]["after_gap_write_ms"] < head["wake_floor"]["after_gap_rtt_ms"]
     # A frame does at least the work of one inference, but ORT's idle worker spins through a run of bare
     # inferences (process CPU up to 2x wall on 2 threads) and less through a frame's other stages: on this tiny
     # model a fresh-clone CI run gave 0.715 (the frame's refine, once inside the span, had hidden that).
@@ -82,6 +83,7 @@ def test_report_has_every_stage_the_variant_row_and_the_figures(tiny_run):
     for heading in ("## Headline", "## Per stage", "## Peers", "## Variants", "## Start to first command"):
         assert heading in text
     assert "(report/stages.png)" in text
+    assert "wake-up floor" in text and "bench.floor.wake_round_trip" in text
 
 
 def test_render_rebuilds_the_same_page_from_the_saved_json(tiny_run, tmp_path):
@@ -105,6 +107,13 @@ def test_graph_gflops_match_the_torch_count(cache):
 def test_sgemm_floor_is_measured():
     r = floor.sgemm_gflops(n=256, runs=3)
     assert 0 < r["median"] <= r["best"]
+
+
+def test_wake_floor_pings_a_real_process_over_a_pty():
+    r = floor.wake_round_trip(gap_s=0.002, pings=5)
+    assert r["gap_ms"] == 2.0 and r["pings"] == 5
+    for case in ("warm", "after_gap"):  # the echo came back: the round trip holds the write and the reply
+        assert 0 < r[f"{case}_write_ms"] < r[f"{case}_rtt_ms"] < 2000
 
 
 def test_replay_capture_splits_side_by_side_and_wraps():
