@@ -7,11 +7,12 @@ metadata (`conv_gflops`, written by bench.variants), else counted from the graph
 installed, else unknown. floor_ms = GFLOPs / (GFLOP/s) x 1000 is what the model would take if every FLOP ran
 at sgemm speed; fraction_of_floor = floor_ms / measured ms.
 
-The machine's wake-up floor under the link stage (wake_round_trip): a 20-byte ping over a raw pty to a
-child process that echoes it, the way the loop's command goes to the emulator process, once back to back
-and once after a busy gap as long as a frame's inference (the echoing process has slept through it, as the
-emulator has). The time inside the writer's write() and the round trip are what any command costs on this
-machine before the protocol does anything (docs/benchmarks.md, "Beyond inference", has this machine's).
+The machine's wake-up floor under the link stage (PtyPing): a 20-byte ping over a raw pty to a child
+process that echoes it, the way the loop's command goes to the emulator process, back to back and after a
+busy gap as long as one inference (the echoing process has slept through it, as the emulator has). The
+bench pings between its loop rounds, beside the bare inference, so both see the machine as the loop did.
+The time inside the writer's write() and the round trip are what any command costs on this machine before
+the protocol does anything (docs/benchmarks.md, "What the loop costs beyond inference", has this machine's).
 """
 
 from __future__ import annotations
@@ -80,44 +81,87 @@ def _dq_weight_shape(proto, name: str, inits: dict[str, list[int]]) -> list[int]
     return None
 
 
-def wake_round_trip(gap_s: float = 0.015, pings: int = 100) -> dict[str, float]:
-    """p50 ms of write() and of the round trip of a 20-byte pty ping to an echoing child process.
+class PtyPing:
+    """An echoing child process at the far end of a raw pty; ping() times 20-byte round trips to it.
 
-    "warm": pings back to back; "after_gap": each after `gap_s` of busy work in this process (the child has
-    been asleep that long, as the emulator is between a loop's commands).
+    Samples are kept per case, "warm" (back to back) and "after_gap" (each after gap_s of busy work in this
+    process, through which the child sleeps as the emulator does between a loop's commands), so the bench can
+    ping between its loop rounds and see the same machine load as the loop. Close it (or use `with`).
     """
-    master, slave = os.openpty()
-    tty.setraw(master)
-    tty.setraw(slave)
-    child = subprocess.Popen([sys.executable, "-c", _ECHO, str(master)], pass_fds=(master,))
-    os.close(master)
-    ping = bytes(range(20))
-    out: dict[str, float] = {"gap_ms": round(gap_s * 1e3, 1), "pings": pings}
-    try:
-        for name, gap in (("warm", 0.0), ("warm", 0.0), ("after_gap", gap_s)):  # the first warm pass warms up
-            write_ms, rtt_ms = [], []
-            for _ in range(pings):
-                t_gap = time.perf_counter()
-                while time.perf_counter() - t_gap < gap:
-                    pass
-                t0 = time.perf_counter()
-                os.write(slave, ping)
-                t1 = time.perf_counter()
-                got = b""
-                while len(got) < len(ping):
-                    if not select.select([slave], [], [], 2.0)[0]:
-                        raise TimeoutError("the echo process did not answer within 2 s")
-                    got += os.read(slave, 256)
-                t2 = time.perf_counter()
-                write_ms.append((t1 - t0) * 1e3)
-                rtt_ms.append((t2 - t0) * 1e3)
-            out[f"{name}_write_ms"] = round(float(np.median(write_ms)), 3)
-            out[f"{name}_rtt_ms"] = round(float(np.median(rtt_ms)), 3)
-    finally:
-        os.close(slave)  # end of file at the child's end
+
+    PING = bytes(range(20))
+
+    def __init__(self):
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        self._child = subprocess.Popen([sys.executable, "-c", _ECHO, str(master)], pass_fds=(master,))
+        os.close(master)
+        self._fd = slave
+        self.samples: dict[str, dict[str, list[float]]] = {c: {"write_ms": [], "rtt_ms": []}
+                                                           for c in ("warm", "after_gap")}
+        self.gaps_ms: list[float] = []
+        self._ping(0.0, 10)  # the child's start-up and first wake-ups, not kept
+
+    def __enter__(self) -> PtyPing:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def ping(self, gap_s: float, pings: int) -> None:
+        """`pings` back-to-back round trips, then `pings` each after gap_s of busy work; samples kept."""
+        self.samples["warm"] = _merge(self.samples["warm"], self._ping(0.0, pings))
+        self.samples["after_gap"] = _merge(self.samples["after_gap"], self._ping(gap_s, pings))
+        self.gaps_ms.append(gap_s * 1e3)
+
+    def summary(self) -> dict[str, float]:
+        """p50 ms per case of write() and of the round trip, the mean gap and the pings per case."""
+        out: dict[str, float] = {"gap_ms": round(float(np.mean(self.gaps_ms)), 1) if self.gaps_ms else 0.0,
+                                 "pings": len(self.samples["after_gap"]["rtt_ms"])}
+        for case, got in self.samples.items():
+            for key, values in got.items():
+                out[f"{case}_{key}"] = round(float(np.median(values)), 3) if values else None
+        return out
+
+    def close(self) -> None:
+        """Close this end (the child sees EIO and stops) and reap the child."""
+        if self._fd is None:
+            return
+        os.close(self._fd)
+        self._fd = None
         try:
-            child.wait(timeout=5)
+            self._child.wait(timeout=5)
         except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
-    return out
+            self._child.kill()
+            self._child.wait()
+
+    def _ping(self, gap_s: float, pings: int) -> dict[str, list[float]]:
+        write_ms, rtt_ms = [], []
+        for _ in range(pings):
+            t_gap = time.perf_counter()
+            while time.perf_counter() - t_gap < gap_s:
+                pass
+            t0 = time.perf_counter()
+            os.write(self._fd, self.PING)
+            t1 = time.perf_counter()
+            got = b""
+            while len(got) < len(self.PING):
+                if not select.select([self._fd], [], [], 2.0)[0]:
+                    raise TimeoutError("the pty echo process did not answer within 2 s")
+                got += os.read(self._fd, 256)
+            t2 = time.perf_counter()
+            write_ms.append((t1 - t0) * 1e3)
+            rtt_ms.append((t2 - t0) * 1e3)
+        return {"write_ms": write_ms, "rtt_ms": rtt_ms}
+
+
+def _merge(a: dict[str, list[float]], b: dict[str, list[float]]) -> dict[str, list[float]]:
+    return {k: a[k] + b[k] for k in a}
+
+
+def wake_round_trip(gap_s: float = 0.015, pings: int = 100) -> dict[str, float]:
+    """PtyPing's summary of one block of `pings` per case (see PtyPing)."""
+    with PtyPing() as ping:
+        ping.ping(gap_s, pings)
+        return ping.summary()

@@ -169,7 +169,7 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
         f"| peak RSS of the loop process | {_f(h['rss_mb'], 0, ' MB')} |",
         f"| process start to first command | {_f(h['first_command_s'], 2, ' s')} |",
         f"| sgemm floor (numpy float32, best of 12) | {_f(h['sgemm_gflops'])} GFLOP/s |",
-        *([f"| wake-up floor: a pty ping to a process asleep for {_f(h['wake_floor']['gap_ms'], 1)} ms, p50 "
+        *([f"| wake-up floor: a pty ping to a process asleep for one inference ({_f(h['wake_floor']['gap_ms'], 1)} ms), p50 "
            f"write / round trip | {_f(h['wake_floor']['after_gap_write_ms'], 3)} / "
            f"{_f(h['wake_floor']['after_gap_rtt_ms'], 3)} ms (back to back: "
            f"{_f(h['wake_floor']['warm_write_ms'], 3)} / {_f(h['wake_floor']['warm_rtt_ms'], 3)} ms) |"]

@@ -32,6 +32,7 @@ log = logging.getLogger("coldpick.bench")
 
 PERCENTILES = (50, 95, 99)
 ROUNDS = 4  # the loop runs in this many blocks, each followed by a block of bare inference
+WAKE_PINGS = 100  # pty pings per case for the wake-up floor, spread over the rounds
 VARIANT_WARMUP = 3  # inferences before timing one file of the variant table (ORT settles after one or two)
 
 
@@ -216,11 +217,14 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
 
     progress(f"loop on {opts.model.name}: {opts.frames} frames in {ROUNDS} rounds, bare inference between")
     bare = peers.BareOrt(opts.model, lefts, opts.threads, opts.warmup)
-    loop = loop_run(opts.model, frames, opts, between=lambda: bare.run(opts.peer_frames // ROUNDS + 1),
-                    rounds=ROUNDS)
+    with floor.PtyPing() as wake:
+        def between() -> None:  # after each loop round: bare inference, then the wake-up floor, a gap of one
+            bare.run(opts.peer_frames // ROUNDS + 1)
+            wake.ping(float(np.median(bare.ms)) / 1e3, WAKE_PINGS // ROUNDS)
+
+        loop = loop_run(opts.model, frames, opts, between=between, rounds=ROUNDS)
+        result["wake_floor"] = wake.summary()
     result["loop"] = loop
-    progress("wake-up floor: a pty ping to a process asleep for one inference")
-    result["wake_floor"] = floor.wake_round_trip(gap_s=loop["stage_ms"]["infer"]["p50"] / 1e3)
     if opts.overlap:
         progress("loop with capture+rectify overlapped in a second thread")
         result["loop_overlap"] = loop_run(opts.model, frames, opts, overlap=True)

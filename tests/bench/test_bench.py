@@ -114,6 +114,12 @@ def test_wake_floor_pings_a_real_process_over_a_pty():
     assert r["gap_ms"] == 2.0 and r["pings"] == 5
     for case in ("warm", "after_gap"):  # the echo came back: the round trip holds the write and the reply
         assert 0 < r[f"{case}_write_ms"] < r[f"{case}_rtt_ms"] < 2000
+    with floor.PtyPing() as ping:  # blocks add up, as the bench pings between its loop rounds
+        ping.ping(0.001, 3)
+        ping.ping(0.003, 3)
+        child = ping._child
+        assert ping.summary()["pings"] == 6 and ping.summary()["gap_ms"] == 2.0
+    assert child.returncode == 0  # closing this end stopped the echo process cleanly
 
 
 def test_replay_capture_splits_side_by_side_and_wraps():
