@@ -18,7 +18,8 @@
  *
  * Arguments are anything with the buffer protocol (numpy arrays); images may have any row stride (a view of
  * one half of a side-by-side frame) but their pixels must be packed (pixel stride 3, channel stride 1).
- * Every bad argument raises ValueError/TypeError naming it. No numpy C API: only Python.h is needed to build.
+ * Every bad argument raises ValueError/TypeError naming it (an int beyond Py_ssize_t: OverflowError, from the
+ * argument parser); range checks compare, never add or multiply, so no argument can overflow past them. No numpy C API: only Python.h is needed to build.
  * The hot loops are compiled twice (AVX2 and the x86-64 baseline) and picked at load time where GCC's
  * target_clones is available: on the EPYC box the AVX2 clone runs the coarse search in a sixth of the
  * baseline's time. (A clone for "arch=haswell" is never picked on that AMD part: its resolver asks for the
@@ -125,7 +126,7 @@ static PyObject *fp_planes(PyObject *self, PyObject *args)
     Py_ssize_t bh = bv.shape[2], bw = bv.shape[3];
     if (bv.shape[0] != 1 || bv.shape[1] != 3)
         PyErr_SetString(PyExc_ValueError, "blob must be (1, 3, H, W)");
-    else if (top < 0 || left < 0 || top + src.h > bh || left + src.w > bw)
+    else if (top < 0 || left < 0 || top > bh - src.h || left > bw - src.w) /* no sum that could overflow */
         PyErr_Format(PyExc_ValueError, "a %zdx%zd image at (top %zd, left %zd) does not fit the %zdx%zd blob",
                      src.h, src.w, top, left, bh, bw);
     else {
@@ -419,15 +420,17 @@ static PyObject *fp_coarse(PyObject *self, PyObject *args)
         return NULL;
     }
     PyObject *result = NULL;
-    Py_ssize_t th = y1 - y0, tw = x1 - x0, n = dmax - dmin + 1, sw = tw + PADDED(n) - 1;
     float *buf = NULL;
     double *dbuf = NULL;
-    if (s < 1 || s > 64 || th < 1 || tw < 1 || n < 1 || dmin < 0 || x0 - dmax < 0 || y0 < 0 || y1 * s > L.h ||
-        x1 * s > L.w || L.h != R.h || L.w != R.w) {
+    /* Checked with comparisons only (no product or difference that a huge argument could overflow); after
+     * them every size below is bounded by the image's. */
+    if (s < 1 || s > 64 || dmin < 0 || dmax < dmin || x0 < dmax || x1 <= x0 || x1 > L.w / s || y0 < 0 ||
+        y1 <= y0 || y1 > L.h / s || L.h != R.h || L.w != R.w) {
         PyErr_Format(PyExc_ValueError, "coarse search box (%zd, %zd, %zd, %zd) at scale %d over disparities "
                      "%zd..%zd does not fit the %zdx%zd pair", x0, y0, x1, y1, s, dmin, dmax, L.h, L.w);
         goto done;
     }
+    Py_ssize_t th = y1 - y0, tw = x1 - x0, n = dmax - dmin + 1, sw = tw + PADDED(n) - 1;
     /* floats: T, S, scores and row (sw each at most), the grey scratch (sw * s); then 3 * sw * s u16 */
     buf = PyMem_Malloc((th * tw + th * sw + 2 * sw + sw * s) * sizeof(float) + 3 * sw * s * sizeof(unsigned short));
     dbuf = PyMem_Malloc((n + 2 * sw) * sizeof(double));

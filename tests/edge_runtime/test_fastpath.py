@@ -127,6 +127,18 @@ def test_a_flat_template_scores_zero_everywhere_as_cv2_does():
      "does not fit the 40x40 pair"),
     (lambda: K.coarse(np.zeros((40, 40, 3), np.uint8)[:, ::2], np.zeros((40, 20, 3), np.uint8), 15, 2, 18, 10, 1,
                       1, 10), "packed BGR pixels"),
+    # Coordinates so large that a sum or a product in the range check would wrap (found by a fuzz run under
+    # ASan: each of these once wrote or read outside its buffer).
+    (lambda: K.coarse(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64, 3), np.uint8), 0, 0, 1, 2**62, 2, 0, 0),
+     "does not fit the 64x64 pair"),
+    (lambda: K.coarse(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64, 3), np.uint8), 2**62, 0, 2**62 + 4, 4, 2,
+                      0, 0), "does not fit the 64x64 pair"),
+    (lambda: K.coarse(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64, 3), np.uint8), 2**62, 0, 2**62 + 1, 4, 4,
+                      0, 0), "does not fit the 64x64 pair"),
+    (lambda: K.planes(np.zeros((2, 2, 3), np.uint8), np.zeros((1, 3, 64, 64), np.float32), sys.maxsize, 0),
+     "does not fit the 64x64 blob"),
+    (lambda: K.planes(np.zeros((2, 2, 3), np.uint8), np.zeros((1, 3, 64, 64), np.float32), 0, sys.maxsize - 1),
+     "does not fit the 64x64 blob"),
     (lambda: K.planes(np.zeros((400, 640, 3), np.uint8), np.zeros((1, 3, 384, 640), np.float32), 0, 0),
      "does not fit the 384x640 blob"),
     (lambda: K.planes(np.zeros((4, 4, 3), np.uint8), np.zeros((1, 3, 8, 8), np.float64), 0, 0),
