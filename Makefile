@@ -6,8 +6,10 @@ BIN    := $(VENV)/bin
 
 .PHONY: run test clean
 
+# setuptools >= 68 and wheel in the venv itself: `coldpick deploy install` builds the wheel without isolation.
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --disable-pip-version-check 'setuptools>=68' wheel
 
 # setup.py builds the one compiled part, edge_runtime/_fastpath.c: a change to it reinstalls (rebuilds).
 $(VENV)/.runtime: pyproject.toml setup.py edge_runtime/_fastpath.c | $(BIN)/python

@@ -176,16 +176,56 @@ def source_checkout() -> Path:
     return src
 
 
+# What building the wheel in this interpreter needs (pyproject's [build-system] requires): it builds without
+# build isolation, so that the box needs no index to build it, and then the running Python must have them.
+BUILD_CHECK = ("import setuptools, wheel; v = setuptools.__version__.split('.'); "
+               "raise SystemExit(0 if int(v[0]) >= 68 else 3)")
+
+
+def check_build_tools(python: str = sys.executable) -> None:
+    """DeployError unless `python` has what building the wheel needs (setuptools >= 68 and wheel)."""
+    proc = subprocess.run([python, "-c", BUILD_CHECK], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise DeployError(f"building the coldpick wheel needs setuptools >= 68 and wheel in {python}, which "
+                          f"lacks them: `{python} -m pip install 'setuptools>=68' wheel`, or pass --wheel "
+                          "coldpick-*.whl built elsewhere")
+
+
+def check_wheel_python(target: str) -> None:
+    """DeployError unless the venv's interpreter `target` is the Python version the wheel is built by.
+
+    The wheel carries the compiled kernels for the interpreter that builds it (this one), so a venv on
+    another Python version could not install it.
+    """
+    try:
+        proc = subprocess.run([target, "-c", "import sys; print('%d.%d' % sys.version_info[:2])"],
+                              capture_output=True, text=True)
+    except OSError as exc:
+        raise DeployError(f"the venv's Python {target}: {exc.strerror or exc}") from None
+    ours = "%d.%d" % sys.version_info[:2]
+    theirs = proc.stdout.strip()
+    if proc.returncode != 0 or theirs != ours:
+        raise DeployError(f"the venv's Python {target} is {theirs or 'not runnable'}, but this installer runs on "
+                          f"{ours} ({sys.executable}) and builds the wheel's compiled kernels for {ours}: run "
+                          "`coldpick deploy install` from a venv on the box's Python version, pass --python of "
+                          f"version {ours}, or pass --wheel built for the box")
+
+
 def build_wheel(src: Path, out_dir: Path) -> Path:
-    """Build the coldpick wheel from a clean copy of the packaged files of `src` (the checkout stays untouched)."""
+    """Build the coldpick wheel from a clean copy of the packaged files of `src` (the checkout stays untouched).
+
+    setup.py comes along: it builds the compiled per-frame kernels (edge_runtime/_fastpath.c) into the wheel,
+    for this interpreter and machine, as `pip install -e .` does in a checkout.
+    """
+    check_build_tools()
     project = tomllib.loads((src / "pyproject.toml").read_text())
     includes = project["tool"]["setuptools"]["packages"]["find"]["include"]
     stage = out_dir / "src"
     stage.mkdir()
-    for name in ["pyproject.toml", "README.md", "LICENSE"]:
+    for name in ["pyproject.toml", "setup.py", "README.md", "LICENSE"]:
         if (src / name).is_file():
             shutil.copy2(src / name, stage / name)
-    skip = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
+    skip = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "*.so")  # the kernels are built afresh
     for pattern in includes:
         top = pattern.rstrip("*").rstrip(".")
         if (src / top / "__init__.py").is_file():
@@ -223,8 +263,11 @@ def _run(argv: list[str], what: str) -> str:
     except OSError as exc:
         raise DeployError(f"cannot {what}: {argv[0]}: {exc.strerror or exc}") from None
     if proc.returncode != 0:
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-        raise DeployError(f"cannot {what}: `{' '.join(argv)}` exited {proc.returncode}: " + " | ".join(tail))
+        lines = (proc.stderr or proc.stdout).strip().splitlines()
+        # pip ends with "See above for output": the lines that say what failed come first, then the tail.
+        errors = [ln.strip() for ln in lines[:-5] if "error" in ln.lower()][:3]
+        raise DeployError(f"cannot {what}: `{' '.join(argv)}` exited {proc.returncode}: " +
+                          " | ".join(errors + [ln.strip() for ln in lines[-5:]]))
     return proc.stdout
 
 
@@ -332,6 +375,8 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
     manifest = _read_manifest(root)
     actions: list[Action] = []
     files: dict[str, tuple[bytes, int]] = {dst: (shipped_file(src), 0o644) for src, dst in SHIPPED.items()}
+    if opts.venv and opts.wheel is None:
+        check_wheel_python(opts.python or default_python())
     wheel = (opts.wheel or build_wheel(source_checkout(), workdir)) if opts.venv else opts.wheel
     template = config_template(runtime_default_toml(wheel)).encode()
 

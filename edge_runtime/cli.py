@@ -21,7 +21,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("run", "edge_runtime.run_cli", "the closed picking loop: camera -> detect -> locate -> pick over the serial link"),
     ("bench", "bench.cli", "latency per stage, against peer runtimes and per model variant on this box's cores"),
     ("calib", "calib.cli", "stereo and camera-to-gantry calibration: make, check and import calibration files"),
-    ("console", "console.cli", "operator console tools: hash an operator password for the users file"),
+    ("console", "console.cli", "operator console tools: passwords for the users file, its cost to the loop, a screenshot"),
     ("deploy", "deploy.cli", "install the edge box's service, venv, config and udev rule under a root (or remove them)"),
     ("emulator", "firmware_protocol.cli", "the gantry MCU firmware emulator on a pty, with fault injection"),
     ("eval", "train.eval_cli", "measure a .pt or .onnx detector on a dataset: mAP, FN/FP rates, latency, PR curve"),

@@ -338,8 +338,8 @@ class EdgeLoop:
         finally:
             self.report.wall_s = time.monotonic() - t_start
             self.report.capture = self.capture.stats.as_dict()
-            self.report.link = _link_stats(self.link)
             self.report.final_status = self._final_status()
+            self.report.link = _link_stats(self.link)  # after the final GET_STATUS, so it is counted
         return self.report
 
     def _step(self) -> PickRecord | None:
@@ -512,8 +512,11 @@ class EdgeLoop:
     def _home(self) -> None:
         for attempt in range(3):
             try:
+                log.info("homing the gantry")  # seconds on a real one, with nothing else to show meanwhile
+                t0 = time.monotonic()
                 self.picker.home()
                 self.report.counters.rehomes += 1
+                log.info("homed in %.1f s", time.monotonic() - t0)
                 return
             except McuResetDetected as exc:
                 self.report.counters.mcu_resets += 1

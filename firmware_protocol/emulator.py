@@ -122,8 +122,6 @@ class Emulator:
         self._lock = threading.RLock()
         self.mcu = Mcu(opts.config, self.clock, surface_probe=opts.surface_probe,
                        on_grip=opts.on_grip, on_release=opts.on_release)
-        if opts.surface_probe is None:
-            log.info("emulator: no surface probe given; the cup seals on nothing and vacuum never builds")
         rng = random.Random(opts.seed)
         self.rx_noise = LineNoise(opts.rx_faults, random.Random(rng.random()))
         self.tx_noise = LineNoise(opts.tx_faults, random.Random(rng.random()))

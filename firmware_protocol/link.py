@@ -166,6 +166,15 @@ class LinkStats:
         """99th-percentile round-trip time, ms."""
         return self.percentile_ms(99)
 
+    def line(self) -> str:
+        """One log line: the frame counts, every fault counter that is not zero, the RTT p50/p99."""
+        counts = {k: v for k, v in self.__dict__.items() if k != "rtt_s"}
+        always = ("commands", "frames_tx", "frames_rx")
+        faults = [f"{k} {v}" for k, v in counts.items() if k not in always and v]
+        return (", ".join(f"{counts[k]} {k.replace('_', ' ')}" for k in always) + "; " +
+                (", ".join(faults) if faults else "no faults") +
+                f"; RTT p50/p99 {self.rtt_p50_ms:.2f}/{self.rtt_p99_ms:.2f} ms over {len(self.rtt_s)} replies")
+
     def as_dict(self) -> dict:
         """Every counter plus the RTT percentiles, for logs and reports."""
         out = {k: v for k, v in self.__dict__.items() if k != "rtt_s"}
@@ -260,7 +269,7 @@ class HostLink:
         if self.emulator is not None:
             self.emulator.close()
         self._log_faults(time.monotonic(), force=True)
-        log.info("link closed: %s", self.stats.as_dict())
+        log.info("link closed: %s", self.stats.line())
 
     def __enter__(self) -> "HostLink":
         return self

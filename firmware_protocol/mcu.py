@@ -461,6 +461,9 @@ class Mcu:
         if sealed_on is None and self.valve_on:
             key = tuple(round(m) for m in plant.mech_um)
             if self._probe_cache is None or self._probe_cache[0] != key:
+                if self.surface_probe is no_surface and self._probe_cache is None:  # once: why vacuum stays low
+                    log.info("emulator: suction on with no surface probe: the cup seals on nothing and vacuum "
+                             "never builds (give the emulator a surface_probe, as `coldpick run` does on sim)")
                 self._probe_cache = (key, self.surface_probe(self._cup_world_m()))
             sealed_on = self._probe_cache[1]
         if not self.valve_on:

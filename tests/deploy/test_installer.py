@@ -379,3 +379,31 @@ def test_cli_verify_and_rollback_fail_in_one_line(tmp_path):
     assert proc.stderr.strip().startswith("coldpick deploy: error: verify: 1 problem(s)")
     proc = deploy("rollback")
     assert proc.returncode == 2 and "no previous venv to roll back to" in proc.stderr
+
+
+def test_the_wheel_carries_the_compiled_kernels_and_no_stale_build(wheel):
+    with zipfile.ZipFile(wheel) as zf:
+        names = zf.namelist()
+    built = [n for n in names if n.startswith("edge_runtime/_fastpath") and n.endswith(".so")]
+    assert len(built) == 1, names  # setup.py came along, and the checkout's own .so did not
+    assert "edge_runtime/_fastpath.c" in names  # the source beside it, as package data
+
+
+def test_building_without_the_build_tools_names_them(tmp_path):
+    bare = tmp_path / "bare"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(bare)], check=True)
+    with pytest.raises(DeployError, match=r"setuptools >= 68 and wheel in .*bare/bin/python.*pip install"):
+        installer.check_build_tools(str(bare / "bin" / "python"))
+    installer.check_build_tools()  # the one running the tests has them
+
+
+def test_a_venv_python_of_another_version_is_refused_before_building(tmp_path):
+    other = tmp_path / "bin" / "python3.99"
+    other.parent.mkdir()
+    other.write_text("#!/bin/sh\necho 3.99\n")
+    other.chmod(0o755)
+    (tmp_path / "box").mkdir()
+    with pytest.raises(DeployError, match=r"python3.99 is 3.99, but this installer runs on 3\.\d+"):
+        install(Options(root=tmp_path / "box", python=str(other)), echo=lambda line: None)
+    assert not any((tmp_path / "box").iterdir())  # refused before anything was built or laid out
+    installer.check_wheel_python(sys.executable)  # the same version passes

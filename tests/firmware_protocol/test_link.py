@@ -13,7 +13,7 @@ from firmware_protocol.errors import (
     CommandFailed, HandshakeError, LinkError, LinkTimeout, McuResetDetected, MotionFailed,
 )
 from firmware_protocol.kinematics import move_duration_s
-from firmware_protocol.link import FAULT_LOG_INTERVAL_S, open_link
+from firmware_protocol.link import FAULT_LOG_INTERVAL_S, LinkStats, open_link
 from firmware_protocol.mcu import McuConfig
 
 SCALE = 20.0  # mechanics 20x faster than real time; protocol timers stay real
@@ -362,3 +362,13 @@ def test_duplicated_bytes_cost_retransmits_never_a_second_execution(no_leaks):
     assert [e.values["on"] for e in executed] == [i % 2 for i in range(40)]  # each once, in order
     assert counters["rx_noise"]["duplicated"] > 0 and counters["tx_noise"]["duplicated"] > 0
     assert stats.crc_errors + stats.cobs_errors > 0 and stats.retransmits > 0
+
+
+def test_the_closing_log_line_names_every_fault_counter_that_moved():
+    stats = LinkStats(commands=5, frames_tx=6, frames_rx=7, crc_errors=2, timeouts=1)
+    stats.rtt_s.extend([0.001, 0.003])
+    line = stats.line()
+    assert line.startswith("5 commands, 6 frames tx, 7 frames rx; ")
+    assert "crc_errors 2" in line and "timeouts 1" in line and "retransmits" not in line
+    assert line.endswith("RTT p50/p99 1.00/3.00 ms over 2 replies")
+    assert "no faults" in LinkStats(commands=1).line()
