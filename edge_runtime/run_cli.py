@@ -263,8 +263,8 @@ def print_summary(s: dict[str, Any]) -> None:
         f"skipped cartons {c['skipped_cartons']}, gripped another carton than aimed at {c['wrong_carton']}",
         f"  planner: {c['blocked_cartons']} sure cartons left alone under another detection in their column "
         f"(summed over frames, as detections are), "
-        f"{c['retargets']} picks re-aimed by the refine, {c['refine_aborts']} ended at the travel plane (the "
-        f"refine rejected every carton)",
+        f"{c['retargets']} picks re-aimed by the refine, {c['refine_aborts']} called off at the travel plane "
+        f"because the refine found no carton fit to pick",
         f"  link: {link.get('commands', 0)} commands, retransmits {link.get('retransmits', 0)}, timeouts "
         f"{link.get('timeouts', 0)}, NACKs {link.get('nacks', 0)}, CRC errors {link.get('crc_errors', 0)}, "
         f"dropped bytes {link.get('dropped_bytes', 0)}, RTT p50/p99 {fmt(link.get('rtt_p50_ms'))}/"
