@@ -229,8 +229,13 @@ def _overhead_section(r: dict[str, Any]) -> str:
     e2e = loop["e2e_ms"]["p50"]
     others = sorted(((loop["stage_ms"][s]["p50"], s) for s in STAGES if s != "infer"), reverse=True)
     met = h["overhead_ratio"] <= 1.10
+    beyond = e2e - h["bare_infer_ms"]["p50"]
     text = [f"End-to-end p50 {e2e:.1f} ms against bare inference p50 {h['bare_infer_ms']['p50']:.1f} ms: ratio "
-           f"{h['overhead_ratio']:.3f}, so the 10% budget is {'met' if met else 'NOT met'}. "
+           f"{h['overhead_ratio']:.3f}, so the 10% budget is {'met' if met else 'NOT met'} on this run. "
+           f"The loop spends {beyond:.2f} ms beyond inference. The budget is a tenth of inference, so those "
+           f"{beyond:.2f} ms fit it only where inference takes {10 * beyond:.0f} ms or more. On a faster or idler "
+           f"host both shrink, inference the most, so the ratio rises (on the 2-vCPU VM these pages were made on: "
+           f"1.09 with inference at 34 ms, 1.16 at 15 ms). "
            f"By stage p50 (medians do not add up exactly): " +
            ", ".join(f"{name} {ms:.2f} ms" for ms, name in others) + "."]
     if loop.get("to_write_ms", {}).get("n"):
