@@ -19,7 +19,8 @@
  * Arguments are anything with the buffer protocol (numpy arrays); images may have any row stride (a view of
  * one half of a side-by-side frame) but their pixels must be packed (pixel stride 3, channel stride 1).
  * Every bad argument raises ValueError/TypeError naming it (an int beyond Py_ssize_t: OverflowError, from the
- * argument parser); range checks compare, never add or multiply, so no argument can overflow past them. No numpy C API: only Python.h is needed to build.
+ * argument parser); range checks compare, never add or multiply, so no argument can overflow past them.
+ * No numpy C API: only Python.h is needed to build.
  * The hot loops are compiled twice (AVX2 and the x86-64 baseline) and picked at load time where GCC's
  * target_clones is available: on the EPYC box the AVX2 clone runs the coarse search in a sixth of the
  * baseline's time. (A clone for "arch=haswell" is never picked on that AMD part: its resolver asks for the
