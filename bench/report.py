@@ -250,7 +250,7 @@ def _overhead_section(r: dict[str, Any]) -> str:
                     f"over a pty to a process asleep for {wake['gap_ms']:.1f} ms costs "
                     f"{wake['after_gap_write_ms']:.3f} ms inside write() and {wake['after_gap_rtt_ms']:.3f} ms for "
                     f"the round trip (back to back: {wake['warm_write_ms']:.3f} and {wake['warm_rtt_ms']:.3f} ms), "
-                    f"measured in the same run (bench.floor.wake_round_trip). A real MCU is another device, so on "
+                    f"measured between the loop's rounds (bench.floor.PtyPing). A real MCU is another device, so on "
                     f"the edge box this wake-up is not the host's to pay, but a USB serial link has its own.")
     loc = loop["stage_ms"]["locate"]["p50"]
     if loop["detections_per_frame"]:

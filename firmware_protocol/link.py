@@ -166,9 +166,13 @@ class LinkStats:
         """99th-percentile round-trip time, ms."""
         return self.percentile_ms(99)
 
+    def counters(self) -> dict[str, int]:
+        """Every counter (the RTT samples left out)."""
+        return {k: v for k, v in self.__dict__.items() if k != "rtt_s"}
+
     def line(self) -> str:
         """One log line: the frame counts, every fault counter that is not zero, the RTT p50/p99."""
-        counts = {k: v for k, v in self.__dict__.items() if k != "rtt_s"}
+        counts = self.counters()
         always = ("commands", "frames_tx", "frames_rx")
         faults = [f"{k} {v}" for k, v in counts.items() if k not in always and v]
         return (", ".join(f"{counts[k]} {k.replace('_', ' ')}" for k in always) + "; " +
@@ -177,7 +181,7 @@ class LinkStats:
 
     def as_dict(self) -> dict:
         """Every counter plus the RTT percentiles, for logs and reports."""
-        out = {k: v for k, v in self.__dict__.items() if k != "rtt_s"}
+        out = self.counters()
         out.update(rtt_samples=len(self.rtt_s), rtt_p50_ms=self.rtt_p50_ms, rtt_p99_ms=self.rtt_p99_ms)
         return out
 

@@ -83,7 +83,7 @@ def test_report_has_every_stage_the_variant_row_and_the_figures(tiny_run):
     for heading in ("## Headline", "## Per stage", "## Peers", "## Variants", "## Start to first command"):
         assert heading in text
     assert "(report/stages.png)" in text
-    assert "wake-up floor" in text and "bench.floor.wake_round_trip" in text
+    assert "wake-up floor" in text and "bench.floor.PtyPing" in text
 
 
 def test_render_rebuilds_the_same_page_from_the_saved_json(tiny_run, tmp_path):
