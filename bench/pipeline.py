@@ -40,6 +40,7 @@ from edge_runtime.capture import Capture, StereoFrame
 from edge_runtime.config import Config, load_config
 from edge_runtime.loop import Perception, plan_frame
 from edge_runtime.plan import Picker
+from edge_runtime.rectify import RectifiedPair
 from firmware_protocol.errors import CommandFailed
 
 STAGES = ("capture", "rectify", "letterbox", "infer", "nms", "locate", "plan", "link")
@@ -179,18 +180,18 @@ class Run:
         return self.frames / self.wall_s if self.wall_s > 0 else 0.0
 
 
-def _capture(capture: Capture, stages: Stages) -> tuple[StereoFrame, np.ndarray, np.ndarray, float, dict]:
+def _capture(capture: Capture, stages: Stages) -> tuple[StereoFrame, RectifiedPair, float, dict]:
     c0, t0 = time.process_time(), time.monotonic()
     frame = capture.next_frame(timeout_s=stages.config.source.read_timeout_s)
     c1, t1 = time.process_time(), time.monotonic()
-    left_rect, right_rect = stages.perception.rectifier.rectify(frame.left, frame.right)
+    pair = stages.perception.rectify(frame)  # as the loop does: with a real calibration, only what is read
     c2, t2 = time.process_time(), time.monotonic()
-    return frame, left_rect, right_rect, t0, {"capture": (t1 - t0) * 1e3, "rectify": (t2 - t1) * 1e3,
+    return frame, pair, t0, {"capture": (t1 - t0) * 1e3, "rectify": (t2 - t1) * 1e3,
                                               "cpu": {"t0": c0, "capture": (c1 - c0) * 1e3,
                                                       "rectify": (c2 - c1) * 1e3}}
 
 
-def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dict, run: Run) -> float | None:
+def _rest(stages: Stages, pair: RectifiedPair, ms: dict, run: Run) -> float | None:
     """detect -> coarse locate -> plan -> first command for one rectified pair; returns the motion seq.
 
     As the loop does it (Perception.on_rectified, loop.plan_frame on the coarse faces, the pick's first
@@ -202,7 +203,7 @@ def _rest(stages: Stages, left_rect: np.ndarray, right_rect: np.ndarray, ms: dic
     picker = stages.picker
     cpu = ms["cpu"]
     c_detect = time.process_time()
-    seen = p.on_rectified(left_rect, right_rect, {})
+    seen = p.on_rectified(pair, {})
     c_plan, t1 = time.process_time(), time.monotonic()
     tool = picker.tool_world_m()
     choice = plan_frame(seen, tool, stages.config)
@@ -268,8 +269,8 @@ def run_frames(stages: Stages, capture: Capture, n_frames: int, overlap: bool = 
     untimed = 0.0
     t_begin = time.monotonic()
     for _ in range(n_frames):
-        _frame, left_rect, right_rect, t_start, ms = _capture(capture, stages)
-        seq = _rest(stages, left_rect, right_rect, ms, run)
+        _frame, pair, t_start, ms = _capture(capture, stages)
+        seq = _rest(stages, pair, ms, run)
         _record(run, ms, t_start)
         untimed += _wait_motion(stages, seq)
     run.wall_s = time.monotonic() - t_begin - untimed
@@ -304,8 +305,8 @@ def _run_overlapped(stages: Stages, capture: Capture, n_frames: int, run: Run) -
             item = ready.get()
             if item is None:
                 raise failure[0]
-            _frame, left_rect, right_rect, t_start, ms = item
-            seq = _rest(stages, left_rect, right_rect, ms, run)
+            _frame, pair, t_start, ms = item
+            seq = _rest(stages, pair, ms, run)
             _record(run, ms, t_start)
             untimed += _wait_motion(stages, seq)
     finally:

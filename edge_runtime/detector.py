@@ -239,12 +239,21 @@ class Detector:
         """(1, 3, H, W) float32 -> raw (1, N, 5+nc)."""
         return self.session.run(None, {self.input_name: blob})[0]
 
+    def resized_hw(self, src_hw: tuple[int, int]) -> tuple[int, int]:
+        """The (H, W) the letterbox resizes an image of src_hw to (what detect(..., source_hw) takes)."""
+        return self._writer.resized_hw(src_hw)
+
     def detect(
-        self, img_bgr: np.ndarray, conf_thres: float = 0.25, iou_thres: float = 0.45, max_det: int = 300
+        self, img_bgr: np.ndarray, conf_thres: float = 0.25, iou_thres: float = 0.45, max_det: int = 300,
+        source_hw: tuple[int, int] | None = None,
     ) -> tuple[np.ndarray, DetectTiming]:
-        """HxWx3 uint8 BGR -> (M, 6) float32 x1, y1, x2, y2 (image px), conf, cls, and the stage timings."""
+        """HxWx3 uint8 BGR -> (M, 6) float32 x1, y1, x2, y2 (image px), conf, cls, and the stage timings.
+
+        source_hw: img_bgr is an image of that size already resized to resized_hw(source_hw); the boxes
+        come back in the source's pixels.
+        """
         t0 = time.monotonic()
-        lb = self._writer(img_bgr)
+        lb = self._writer(img_bgr, source_hw)
         t1 = time.monotonic()
         raw = self.infer(self._writer.blob)
         t2 = time.monotonic()

@@ -111,14 +111,27 @@ class BlobWriter:
         self._resized: np.ndarray | None = None
         self._record: Letterbox | None = None
 
-    def __call__(self, img_bgr: np.ndarray) -> Letterbox:
-        """Write one HxWx3 uint8 BGR image into self.blob; returns the Letterbox to map boxes back."""
+    def resized_hw(self, src_hw: tuple[int, int]) -> tuple[int, int]:
+        """The (H, W) an image of src_hw is resized to before the padding."""
+        (new_w, new_h), _ = _geometry(tuple(src_hw), self.shape_hw, 32, False, True)
+        return new_h, new_w
+
+    def __call__(self, img_bgr: np.ndarray, source_hw: tuple[int, int] | None = None) -> Letterbox:
+        """Write one HxWx3 uint8 BGR image into self.blob; returns the Letterbox to map boxes back.
+
+        source_hw: img_bgr is already resized (resized_hw(source_hw)) from an image of that size, and the
+        boxes map back to that image (the loop's left eye rectified at the detector's scale).
+        """
         if img_bgr.ndim != 3 or img_bgr.shape[2] != 3:
             raise ValueError(f"letterbox expects an HxWx3 image, got shape {img_bgr.shape}")
-        if img_bgr.shape[:2] != self._src_hw:
-            self._layout(img_bgr.shape[:2])
+        src_hw = tuple(img_bgr.shape[:2]) if source_hw is None else (int(source_hw[0]), int(source_hw[1]))
+        if src_hw != self._src_hw:
+            self._layout(src_hw)
         lb = self._record
         (top, left), (h, w) = (lb.pad_xy[1], lb.pad_xy[0]), self._resized.shape[:2]
+        if source_hw is not None and img_bgr.shape[:2] != (h, w):
+            raise ValueError(f"letterbox: a pre-resized image of a {src_hw[1]}x{src_hw[0]} source must be "
+                             f"{w}x{h}, got {img_bgr.shape[1]}x{img_bgr.shape[0]}")
         if (h, w) == img_bgr.shape[:2]:
             src = img_bgr
         else:

@@ -64,6 +64,7 @@ import numpy as np
 from calib.calibfile import Calibration
 from edge_runtime import fastpath
 from edge_runtime.face_extent import ExtentConfig, RectGeometry, face_extent, reach_rows
+from edge_runtime.rectify import LazyEye
 
 METHODS = ("box", "sgbm")
 _NO_PLANE = (np.nan, np.nan, np.nan)
@@ -684,6 +685,8 @@ class Locator:
         if dmax - dmin < 2:
             return None
         if self._kernels is not None and pair.images[0].ndim == 3:
+            pair.need(0, ty0 * s, ty1 * s, tx0 * s, tx1 * s)  # what the kernel reads of each eye
+            pair.need(1, ty0 * s, ty1 * s, (tx0 - dmax) * s, (tx1 - dmin) * s)
             d, c1, c2 = self._kernels.coarse(*pair.images, tx0, ty0, tx1, ty1, s, dmin, dmax)
         else:
             d, c1, c2 = _coarse_scores(pair, tx0, ty0, tx1, ty1, s, dmin, dmax)
@@ -760,16 +763,26 @@ def _moved(fit: _Match, from_xyxy, to_xyxy) -> _Match:
 
 
 class _Pair:
-    """One rectified pair, made grey only where a box needs it: crops for the coarse search, rows for the fit."""
+    """One rectified pair, made grey only where a box needs it: crops for the coarse search, rows for the fit.
 
-    def __init__(self, left: np.ndarray, right: np.ndarray):
-        self.images = (left, right)
-        self.shape = left.shape[:2]
+    An eye may be a rectify.LazyEye: what is read of it is rectified first (`need`), and only that.
+    """
+
+    def __init__(self, left: np.ndarray | LazyEye, right: np.ndarray | LazyEye):
+        self._lazy = tuple(e if isinstance(e, LazyEye) else None for e in (left, right))
+        self.images = tuple(e.image if isinstance(e, LazyEye) else e for e in (left, right))
+        self.shape = self.images[0].shape[:2]
         self._grey: list[np.ndarray | None] = [None, None]
         self._done = np.zeros(self.shape[0], bool)
 
+    def need(self, eye: int, r0: int, r1: int, c0: int, c1: int) -> None:
+        """Rows [r0, r1) x columns [c0, c1) of one eye are about to be read: rectify them if the eye is lazy."""
+        if self._lazy[eye] is not None:
+            self._lazy[eye].ensure(r0, r1, c0, c1)
+
     def crop(self, eye: int, r0: int, r1: int, c0: int, c1: int, s: int) -> np.ndarray:
         """Grey crop [r0, r1) x [c0, c1) of one eye (0 left, 1 right), downscaled by s; inside the image."""
+        self.need(eye, r0, r1, c0, c1)
         part = self.images[eye][r0:r1, c0:c1]
         if s == 1:
             return _gray(part)
@@ -781,6 +794,8 @@ class _Pair:
         """Full-size grey images (H, W) uint8 of both eyes, valid on rows [r0, r1) (clipped to the image)."""
         h = self.shape[0]
         r0, r1 = max(r0, 0), min(r1, h)
+        for eye in (0, 1):
+            self.need(eye, r0, r1, 0, self.shape[1])
         if self.images[0].ndim == 2:
             return self.images[0], self.images[1]
         if self._grey[0] is None:

@@ -28,6 +28,7 @@ from typing import Any, Callable
 import numpy as np
 
 from edge_runtime.capture import Capture, FrameTimeout, SourceEnded, StereoFrame
+from edge_runtime.rectify import RectifiedPair, eye_image
 from edge_runtime.config import Config
 from edge_runtime.errors import ColdpickError
 from edge_runtime.plan import (
@@ -62,12 +63,16 @@ class Seen:
     confidence: np.ndarray  # (M,) the match's: coarse until refined
     ok: np.ndarray  # (M,) bool
     stage_ms: dict[str, float]
-    left_rect: np.ndarray | None = None  # (H, W, 3) the image the boxes are in, for the console
+    left_rect: Any = None  # the left eye the boxes are in (an array or a rectify.LazyEye); left_image() for all of it
     truncated: bool = False  # NMS hit max_nms or max_det on this frame
     refined: np.ndarray | None = None  # (M,) bool: the accurate (refined) face centre; None: all are
     reason: tuple[str, ...] = ()  # (M,) edge_runtime.locate.REASONS
     refine: Callable[[int], tuple[np.ndarray, float, bool]] | None = None
     refine_ms: float = 0.0  # time spent in refine calls (during the first move of the pick), wall ms
+
+    def left_image(self) -> np.ndarray | None:
+        """The whole left rectified image (for the console; a lazy eye is completed now, off the loop's path)."""
+        return None if self.left_rect is None else eye_image(self.left_rect)
 
 
 class Perception:
@@ -86,15 +91,28 @@ class Perception:
         """Run the stages on one frame."""
         stage_ms: dict[str, float] = {}
         t = time.monotonic()
-        left_rect, right_rect = self.rectifier.rectify(frame.left, frame.right)
+        pair = self.rectify(frame)
         stage_ms["rectify"] = (time.monotonic() - t) * 1e3
-        return self.on_rectified(left_rect, right_rect, stage_ms)
+        return self.on_rectified(pair, stage_ms)
 
-    def on_rectified(self, left_rect: np.ndarray, right_rect: np.ndarray, stage_ms: dict[str, float]) -> Seen:
+    def rectify(self, frame: StereoFrame) -> RectifiedPair:
+        """The frame's pair as the later stages read it: with a real calibration, the left eye rectified at
+        the detector's scale now, and both eyes at full resolution only where the locate stage reads them."""
+        h, w = frame.left.shape[:2]
+        small_h, small_w = self.detector.resized_hw((h, w))
+        return self.rectifier.rectify_lazy(frame.left, frame.right, small_wh=(small_w, small_h))
+
+    def on_rectified(self, pair: RectifiedPair, stage_ms: dict[str, float]) -> Seen:
         """detect -> locate on an already rectified pair (the bench rectifies in its own span or thread)."""
         m = self.model_cfg
-        dets, timing = self.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
-                                            max_det=m.max_det)
+        left_rect, right_rect = pair.left, pair.right
+        if pair.left_small is not None:
+            dets, timing = self.detector.detect(pair.left_small, conf_thres=m.conf_threshold,
+                                                iou_thres=m.iou_threshold, max_det=m.max_det,
+                                                source_hw=left_rect.shape[:2])
+        else:
+            dets, timing = self.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
+                                                max_det=m.max_det)
         for name in ("letterbox", "infer", "nms"):
             stage_ms[name] = float(_timing(timing, name))
         t = time.monotonic()
@@ -651,7 +669,7 @@ class EdgeLoop:
                  for i in np.flatnonzero(seen.ok)]
         status = self.picker.last_status  # read by the planner for this frame: no second round trip
         self.bridge.publish(Snapshot(
-            seq=frame.seq, t_capture=frame.t_capture, frame_bgr=seen.left_rect, dets=seen.dets,
+            seq=frame.seq, t_capture=frame.t_capture, frame_bgr=seen.left_image(), dets=seen.dets,
             xyz_world_m=seen.xyz_world_m, pick_queue=queue,
             target=next((q for q in queue if q["state"] == "next"), None),
             stage_ms=dict(seen.stage_ms), e2e_ms=e2e_ms, link=self.link.stats, mcu=status,

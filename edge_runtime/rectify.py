@@ -6,11 +6,23 @@ RECTIFIED image. When the calibration is exactly identity (no distortion, eyes a
 for the default synthetic rig, which renders ideal images), the maps would copy pixels unchanged, so the
 stage passes the frames through without a copy: `identity` says so and costs nothing.
 
+A real calibration (a ZED 2i's raw frames are distorted) makes the remap the loop's dearest stage after
+inference: both 1280x720 eyes took 7.6 ms on the 2-vCPU box with the machine to itself, 15.7 ms in the loop.
+So the loop rectifies only what it reads (`rectify_lazy`): the detector's input is rectified at its own scale
+(the raw left eye box-averaged to the letterbox's size, then remapped with maps made for that size: a quarter
+of the pixels), and each eye at full resolution only where the locate stage reads it (`LazyEye.ensure`).
+
     rectifier = Rectifier(calibration)
     left_rect, right_rect = rectifier.rectify(frame.left, frame.right)   # (H, W, 3) uint8 each
+    pair = rectifier.rectify_lazy(frame.left, frame.right, small_wh=(640, 360))
+    pair.left_small                       # (360, 640, 3) the left eye rectified at the detector's scale
+    pair.right.ensure(r0, r1, c0, c1)     # that region of the full-resolution right eye, remapped now
 """
 
 from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -28,6 +40,7 @@ class Rectifier:
         self.identity = _is_identity(cal.K1, cal.D1, cal.rect.R1, cal.rect.P1) and _is_identity(
             cal.K2, cal.D2, cal.rect.R2, cal.rect.P2)
         self._maps = None
+        self._small_maps: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         if not self.identity:
             self._maps = [
                 cv2.initUndistortRectifyMap(K, D, R, P, cal.image_size, cv2.CV_16SC2)
@@ -47,6 +60,50 @@ class Rectifier:
             out.append(cv2.remap(image, m1, m2, self.interpolation, borderMode=cv2.BORDER_CONSTANT))
         return out[0], out[1]
 
+    def rectify_lazy(self, left: np.ndarray, right: np.ndarray, small_wh: tuple[int, int] | None = None,
+                     fill: int | None = None) -> "RectifiedPair":
+        """The pair as the loop reads it: full-resolution eyes remapped on demand, and the left eye at small_wh.
+
+        With an identity calibration the eyes are the raw images (nothing to remap) and left_small is None: the
+        detector's letterbox resizes the full image as before. fill: what the pixels not yet remapped hold
+        (None: whatever the buffer had; the tests set one, so that a read that skipped `ensure` shows).
+        """
+        for eye, image in (("left", left), ("right", right)):
+            h, w = image.shape[:2]
+            if (w, h) != self.calibration.image_size:
+                self.calibration.check_image_size(w, h, what=f"{eye} camera images")
+        if self.identity:
+            return RectifiedPair(left, right)
+        small = self.rectify_small(left, small_wh) if small_wh is not None else None
+        return RectifiedPair(LazyEye(left, self._maps[0], self.interpolation, fill),
+                             LazyEye(right, self._maps[1], self.interpolation, fill), small)
+
+    def rectify_small(self, left: np.ndarray, small_wh: tuple[int, int]) -> np.ndarray:
+        """The left eye rectified straight at small_wh (W, H): raw box-averaged to that size, then remapped.
+
+        What cv2.resize of the full rectified eye gives, up to the order of two filters (tests: within a grey
+        level or two), for a quarter of the remap at 2:1.
+        """
+        small_wh = (int(small_wh[0]), int(small_wh[1]))
+        maps = self._small_maps.get(small_wh)
+        if maps is None:
+            maps = self._small_maps[small_wh] = self._maps_at(small_wh)
+        raw_small = cv2.resize(left, small_wh, interpolation=cv2.INTER_AREA)
+        return cv2.remap(raw_small, maps[0], maps[1], self.interpolation, borderMode=cv2.BORDER_CONSTANT)
+
+    def _maps_at(self, small_wh: tuple[int, int]):
+        """Left-eye maps from a raw image downscaled to small_wh to the rectified image at small_wh.
+
+        Pixel centres: a full-resolution x is (x + 0.5) * s - 0.5 at scale s, so K and P are scaled by s and
+        shifted by (s - 1) / 2; the distortion is in normalized coordinates and does not change.
+        """
+        cal = self.calibration
+        w, h = cal.image_size
+        sx, sy = small_wh[0] / w, small_wh[1] / h
+        S = np.array([[sx, 0.0, (sx - 1) / 2], [0.0, sy, (sy - 1) / 2], [0.0, 0.0, 1.0]])
+        return cv2.initUndistortRectifyMap(S @ cal.K1, cal.D1, cal.rect.R1, S @ cal.rect.P1[:, :3], small_wh,
+                                           cv2.CV_16SC2)
+
     def raw_to_rect_px(self, xy_raw_px: np.ndarray, eye: str = "left") -> np.ndarray:
         """Raw (distorted) pixels (N, 2) of one eye -> rectified pixels (N, 2); e.g. to map sim truth boxes."""
         cal = self.calibration
@@ -61,3 +118,73 @@ class Rectifier:
 def _is_identity(K, D, R, P, tol: float = 1e-9) -> bool:
     return bool(not np.any(np.abs(D) > tol) and np.allclose(R, np.eye(3), atol=tol)
                 and np.allclose(P[:, :3], K, atol=1e-7))
+
+
+class LazyEye:
+    """One eye's full-resolution rectified image, remapped region by region as it is read.
+
+    `image` is the (H, W, 3) buffer; only what `ensure` (or `rows`, `full`) has been asked for holds the
+    rectified pixels, the rest is unset. A region inside one already done is not remapped again; regions
+    that overlap are (the same pixels come out). Thread-safe: the console may complete the image while the
+    loop reads regions of it.
+    """
+
+    def __init__(self, raw: np.ndarray, maps: tuple[np.ndarray, np.ndarray], interpolation: int = cv2.INTER_LINEAR,
+                 fill: int | None = None):
+        self.raw = raw
+        self._m1, self._m2 = maps
+        self.interpolation = interpolation
+        self.image = np.empty_like(raw) if fill is None else np.full_like(raw, fill)  # fill: tests spot unread pixels
+        self.shape, self.ndim = self.image.shape, self.image.ndim
+        self._done: list[tuple[int, int, int, int]] = []  # regions remapped (r0, r1, c0, c1)
+        self._rows_done = np.zeros(self.shape[0], bool)  # rows remapped whole
+        self._lock = threading.Lock()
+        self.remapped_px = 0  # pixels remapped so far (what rectifying only what is read saves)
+
+    def ensure(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """Rows [r0, r1) x columns [c0, c1) (clipped to the image) rectified in `image`; returns `image`.
+
+        Whole rows are remapped only where not yet done whole; a part of rows, unless whole rows or one
+        region already done hold it.
+        """
+        h, w = self.shape[:2]
+        r0, r1, c0, c1 = max(int(r0), 0), min(int(r1), h), max(int(c0), 0), min(int(c1), w)
+        if r1 <= r0 or c1 <= c0:
+            return self.image
+        with self._lock:
+            if self._rows_done[r0:r1].all() or any(a <= r0 and r1 <= b and c <= c0 and c1 <= d
+                                                   for a, b, c, d in self._done):
+                return self.image
+            if c0 == 0 and c1 == w:
+                todo = np.flatnonzero(~self._rows_done[r0:r1])
+                r0, r1 = r0 + int(todo[0]), r0 + int(todo[-1]) + 1
+                self._rows_done[r0:r1] = True
+            else:
+                self._done.append((r0, r1, c0, c1))
+            cv2.remap(self.raw, self._m1[r0:r1, c0:c1], self._m2[r0:r1, c0:c1], self.interpolation,
+                      dst=self.image[r0:r1, c0:c1], borderMode=cv2.BORDER_CONSTANT)
+            self.remapped_px += (r1 - r0) * (c1 - c0)
+        return self.image
+
+    def rows(self, r0: int, r1: int) -> np.ndarray:
+        """Whole rows [r0, r1) rectified; returns `image`."""
+        return self.ensure(r0, r1, 0, self.shape[1])
+
+    def full(self) -> np.ndarray:
+        """The whole eye rectified (for display); returns `image`."""
+        return self.ensure(0, self.shape[0], 0, self.shape[1])
+
+
+@dataclass
+class RectifiedPair:
+    """A rectified pair as the loop reads it: each eye an array (identity calibration) or a LazyEye, and
+    the left eye at the detector's input scale when the eyes are lazy (None: letterbox the full left)."""
+
+    left: np.ndarray | LazyEye
+    right: np.ndarray | LazyEye
+    left_small: np.ndarray | None = None
+
+
+def eye_image(eye: np.ndarray | LazyEye) -> np.ndarray:
+    """The whole rectified image of an eye (a LazyEye is completed first)."""
+    return eye.full() if isinstance(eye, LazyEye) else eye

@@ -1,5 +1,6 @@
 """Detector and ModelMeta on real ONNX files exported here (coldpick metadata and yolov5's bare form)."""
 
+import cv2
 import numpy as np
 import onnx
 import pytest
@@ -169,3 +170,19 @@ def test_the_loop_narrows_boxes_to_the_front_face_only_for_models_that_box_whole
                                    (exported["rich"], "off", False)]:
         config = load_config(None, {"model.path": str(model), "stereo.narrow": setting})
         assert build_perception(config).locator.narrow is narrow, (model.name, setting)
+
+
+def test_an_image_resized_already_is_taken_as_is_and_its_boxes_map_to_the_source(exported):
+    """The loop's left eye rectified at the detector's scale (rectify_small): detect(small, source_hw) is
+    detect(full) when small is what the letterbox would have made of full."""
+    det = Detector(exported["rich"], threads=1)
+    full = _frame(720, 1280, seed=3)
+    small_hw = det.resized_hw((720, 1280))
+    assert small_hw == (90, 160)  # 16:9 into 128x160: the width fills it
+    small = cv2.resize(full, small_hw[::-1], interpolation=cv2.INTER_LINEAR)
+    want, _ = det.detect(full, conf_thres=1e-3)
+    got, timing = det.detect(small, conf_thres=1e-3, source_hw=(720, 1280))
+    assert len(want) > 0
+    np.testing.assert_array_equal(got, want)
+    with pytest.raises(ValueError, match=r"a pre-resized image of a 1280x720 source must be 160x90, got 150x90"):
+        det.detect(small[:, :150], source_hw=(720, 1280))

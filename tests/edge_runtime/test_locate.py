@@ -426,3 +426,65 @@ def test_a_plain_face_seen_through_film_is_rejected_where_the_gradient_match_doe
     assert located[False].ok[0]
     assert np.linalg.norm(located[False].xyz_world_m[0] - truth.face_centre_world_m) > 0.2  # 37.9 cm near
     assert not located[True].ok[0] and located[True].reason[0] == "low-confidence"
+
+
+@pytest.mark.parametrize("narrow", [False, True])
+def test_locating_on_lazily_rectified_eyes_gives_what_the_full_remap_gives(narrow):
+    """The loop remaps only what locate reads (rectify.LazyEye). The pixels it has not asked for hold 0 here,
+    so a read that skipped `ensure` would change a result: coarse, refined and refine_one all agree exactly."""
+    rig = sim_rig("distorted")
+    cal = sim_calibration(rig)
+    rectifier, locator = Rectifier(cal), Locator(cal, narrow=narrow)
+    sample = synthesize(rig, 1004, SceneConfig(distance_m=(1.0, 2.5)), Conditions.preset("cold"))
+    owner = sample.render.left.owner
+    boxes = [_face_box_rect(cal, rig, sample.render.scene.carton(t.carton_id), owner)
+             for t in sample.truth if not t.left.ignore]
+    dets = _dets([b for b in boxes if b is not None])
+    assert len(dets) >= 6
+    full = rectifier.rectify(sample.left, sample.right)
+    for refine in (False, True):
+        lazy = rectifier.rectify_lazy(sample.left, sample.right, fill=0)
+        want, got = locator.locate(*full, dets, refine=refine), locator.locate(lazy.left, lazy.right, dets, refine=refine)
+        assert got.reason == want.reason and got.ok.sum() >= 3
+        np.testing.assert_array_equal(got.xyz_world_m, want.xyz_world_m)
+        np.testing.assert_array_equal(got.confidence, want.confidence)
+        # The coarse pass remaps a small part of each eye; the refine its boxes' rows, each row once.
+        size = lazy.left.image[..., 0].size
+        assert lazy.left.remapped_px < (1.0 if refine else 0.25) * size
+        assert lazy.right.remapped_px < (1.3 if refine else 0.5) * size
+    lazy = rectifier.rectify_lazy(sample.left, sample.right, fill=0)
+    one, ref = (locator.refine_one(*pair, dets[2], neighbours=dets) for pair in ((lazy.left, lazy.right), full))
+    np.testing.assert_array_equal(one.xyz_world_m, ref.xyz_world_m)
+
+
+def test_every_pixel_the_coarse_kernel_reads_is_remapped_first():
+    """The compiled coarse search reads the left eye over its box (rows y0*s..y1*s, columns x0*s..x1*s) and
+    the right eye over the box's strip (columns (x0-dmax)*s..(x1-dmin)*s); with lazy eyes all of it must hold
+    the rectified pixels when the kernel runs."""
+    from edge_runtime import fastpath
+
+    kernels = fastpath.use(None)
+    if kernels is None:
+        pytest.skip("the compiled kernels are not built here")
+    rig = sim_rig("distorted")
+    cal = sim_calibration(rig)
+    rectifier, locator = Rectifier(cal), Locator(cal)
+    sample = synthesize(rig, 1004, SceneConfig(distance_m=(1.0, 2.5)), Conditions.preset("cold"))
+    owner = sample.render.left.owner
+    boxes = [_face_box_rect(cal, rig, sample.render.scene.carton(t.carton_id), owner)
+             for t in sample.truth if not t.left.ignore]
+    full_l, full_r = rectifier.rectify(sample.left, sample.right)
+    lazy = rectifier.rectify_lazy(sample.left, sample.right, fill=0)
+    checked = []
+
+    class Checking:
+        def coarse(self, left, right, x0, y0, x1, y1, s, dmin, dmax):
+            rows = slice(y0 * s, y1 * s)
+            assert np.array_equal(left[rows, x0 * s:x1 * s], full_l[rows, x0 * s:x1 * s])
+            assert np.array_equal(right[rows, (x0 - dmax) * s:(x1 - dmin) * s], full_r[rows, (x0 - dmax) * s:(x1 - dmin) * s])
+            checked.append(s)
+            return kernels.coarse(left, right, x0, y0, x1, y1, s, dmin, dmax)
+
+    locator._kernels = Checking()
+    locator.locate(lazy.left, lazy.right, _dets([b for b in boxes if b is not None]), refine=False)
+    assert len(checked) >= 6

@@ -1,12 +1,13 @@
 """The rectify stage: row-aligned eyes from a distorted, toed-in rig; pass-through for the ideal one."""
 
+import cv2
 import numpy as np
 import pytest
 
 from calib.board import BoardDetector, BoardSpec
 from calib.errors import CalibrationError
 from calib.sim_rig import sim_calibration, sim_rig
-from edge_runtime.rectify import Rectifier
+from edge_runtime.rectify import LazyEye, Rectifier
 from sim.boards import Checkerboard, calibration_poses, render_board_pair
 
 BOARD = Checkerboard(9, 6, 0.06)
@@ -68,3 +69,47 @@ def test_wrong_image_size_is_refused():
     small = np.zeros((480, 640, 3), np.uint8)
     with pytest.raises(CalibrationError, match=r"1280x720 images, but the left camera images are 640x480"):
         rectifier.rectify(small, small)
+
+
+@pytest.fixture(scope="module")
+def distorted_scene(distorted):
+    from sim.live import LiveStack
+
+    rig, _cal, rectifier, _views = distorted
+    left, right, _truth = LiveStack(seed=1001, rig=rig).frame()
+    return rectifier, left, right, rectifier.rectify(left, right)
+
+
+def test_lazy_eye_remaps_only_the_regions_asked_for_and_exactly(distorted_scene):
+    rectifier, left, right, (full_left, full_right) = distorted_scene
+    pair = rectifier.rectify_lazy(left, right)
+    assert isinstance(pair.right, LazyEye) and pair.left_small is None
+    pair.right.ensure(100, 220, 300, 520)
+    assert pair.right.remapped_px == 120 * 220
+    assert np.array_equal(pair.right.image[100:220, 300:520], full_right[100:220, 300:520])
+    pair.right.ensure(120, 200, 350, 500)  # inside what is done: not remapped again
+    pair.right.ensure(-50, 10, 1270, 1400)  # clipped to the image
+    assert pair.right.remapped_px == 120 * 220 + 10 * 10
+    assert np.array_equal(pair.right.rows(400, 410)[400:410], full_right[400:410])
+    assert np.array_equal(pair.left.full(), full_left) and pair.left.remapped_px == 720 * 1280
+
+
+def test_left_eye_at_the_detectors_scale_matches_resizing_the_full_one(distorted_scene):
+    rectifier, left, right, (full_left, _r) = distorted_scene
+    small = rectifier.rectify_lazy(left, right, small_wh=(640, 360)).left_small
+    assert small.shape == (360, 640, 3) and small.dtype == np.uint8
+    ref = cv2.resize(full_left, (640, 360), interpolation=cv2.INTER_LINEAR).astype(np.float64)
+    diff = small.astype(np.float64) - ref
+    assert np.abs(diff).mean() < 1.5 and abs(diff.mean()) < 0.3
+    # No shift: against the reference moved by half a small pixel, the difference is clearly larger.
+    moved = cv2.warpAffine(ref, np.float64([[1, 0, 0.5], [0, 1, 0]]), (640, 360), borderMode=cv2.BORDER_REPLICATE)
+    assert np.abs(small[8:-8, 8:-8] - moved[8:-8, 8:-8]).mean() > 1.3 * np.abs(diff[8:-8, 8:-8]).mean()
+
+
+def test_lazy_pair_of_the_ideal_rig_is_the_raw_frames():
+    rectifier = Rectifier(sim_calibration(sim_rig("zed2i")))
+    left = np.zeros((720, 1280, 3), np.uint8)
+    pair = rectifier.rectify_lazy(left, left, small_wh=(640, 360))
+    assert pair.left is left and pair.right is left and pair.left_small is None
+    with pytest.raises(CalibrationError, match="right camera images are 640x480"):
+        rectifier.rectify_lazy(left, np.zeros((480, 640, 3), np.uint8))
