@@ -171,13 +171,19 @@ class Locator:
 
     # --- the stage ---------------------------------------------------------------------------------
 
-    def locate(self, left_rect: np.ndarray, right_rect: np.ndarray, dets: np.ndarray, refine: bool = True) -> Located:
-        """Face centres for dets (M, >=4) xyxy_px in the left rectified image; coarse only if not refine."""
+    def locate(self, left_rect: np.ndarray, right_rect: np.ndarray, dets: np.ndarray, refine: bool = True,
+               half: tuple[np.ndarray, LazyEye] | None = None) -> Located:
+        """Face centres for dets (M, >=4) xyxy_px in the left rectified image; coarse only if not refine.
+
+        half: the pair rectified at exactly half size (rectify.RectifiedPair.half). The coarse search of a box
+        at level 1 or more then reads it instead of averaging the full-resolution eyes (what the loop does with
+        a real calibration, so that it remaps only the right eye's strips, and at a quarter of the pixels).
+        """
         t0 = time.monotonic()
         dets = np.asarray(dets, np.float64)
         dets = dets.reshape(-1, dets.shape[-1] if dets.ndim == 2 else 6)
         m = len(dets)
-        pair = _Pair(left_rect, right_rect)
+        pair = _Pair(left_rect, right_rect, half)
         if self.method == "box":
             # Python floats, not numpy rows: the coarse pass is per-box scalar work right after inference,
             # where every numpy scalar call is paid cold.
@@ -684,7 +690,12 @@ class Locator:
         dmax = min(int(np.ceil(self.d_max_px / s)), tx0)  # the right image has no pixels further left
         if dmax - dmin < 2:
             return None
-        if self._kernels is not None and pair.images[0].ndim == 3:
+        if self._kernels is not None and pair.half is not None and s >= 2:
+            hs = s // 2  # the half-size pair: the same level grid, half the averaging
+            pair.half[1].ensure(ty0 * hs, ty1 * hs, (tx0 - dmax) * hs, (tx1 - dmin) * hs)
+            d, c1, c2 = self._kernels.coarse(pair.half[0], pair.half[1].image, tx0, ty0, tx1, ty1, hs, dmin, dmax)
+            d *= 2.0
+        elif self._kernels is not None and pair.images[0].ndim == 3:
             pair.need(0, ty0 * s, ty1 * s, tx0 * s, tx1 * s)  # what the kernel reads of each eye
             pair.need(1, ty0 * s, ty1 * s, (tx0 - dmax) * s, (tx1 - dmin) * s)
             d, c1, c2 = self._kernels.coarse(*pair.images, tx0, ty0, tx1, ty1, s, dmin, dmax)
@@ -768,7 +779,9 @@ class _Pair:
     An eye may be a rectify.LazyEye: what is read of it is rectified first (`need`), and only that.
     """
 
-    def __init__(self, left: np.ndarray | LazyEye, right: np.ndarray | LazyEye):
+    def __init__(self, left: np.ndarray | LazyEye, right: np.ndarray | LazyEye,
+                 half: tuple[np.ndarray, LazyEye] | None = None):
+        self.half = half
         self._lazy = tuple(e if isinstance(e, LazyEye) else None for e in (left, right))
         self.images = tuple(e.image if isinstance(e, LazyEye) else e for e in (left, right))
         self.shape = self.images[0].shape[:2]

@@ -116,7 +116,7 @@ class Perception:
         for name in ("letterbox", "infer", "nms"):
             stage_ms[name] = float(_timing(timing, name))
         t = time.monotonic()
-        located = self.locator.locate(left_rect, right_rect, dets, refine=self.refine_all)
+        located = self.locator.locate(left_rect, right_rect, dets, refine=self.refine_all, half=pair.half)
         stage_ms["locate"] = (time.monotonic() - t) * 1e3
         dets = np.asarray(dets).reshape(-1, 6)
         seen = Seen(dets, np.array(located.xyz_world_m, np.float64).reshape(-1, 3),

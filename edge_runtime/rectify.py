@@ -16,6 +16,7 @@ of the pixels), and each eye at full resolution only where the locate stage read
     left_rect, right_rect = rectifier.rectify(frame.left, frame.right)   # (H, W, 3) uint8 each
     pair = rectifier.rectify_lazy(frame.left, frame.right, small_wh=(640, 360))
     pair.left_small                       # (360, 640, 3) the left eye rectified at the detector's scale
+    pair.half                             # at half size (the detector's scale is 1:2): left_small, a lazy right
     pair.right.ensure(r0, r1, c0, c1)     # that region of the full-resolution right eye, remapped now
 """
 
@@ -40,7 +41,7 @@ class Rectifier:
         self.identity = _is_identity(cal.K1, cal.D1, cal.rect.R1, cal.rect.P1) and _is_identity(
             cal.K2, cal.D2, cal.rect.R2, cal.rect.P2)
         self._maps = None
-        self._small_maps: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._small_maps: dict[tuple[int, tuple[int, int]], tuple[np.ndarray, np.ndarray]] = {}
         if not self.identity:
             self._maps = [
                 cv2.initUndistortRectifyMap(K, D, R, P, cal.image_size, cv2.CV_16SC2)
@@ -75,8 +76,15 @@ class Rectifier:
         if self.identity:
             return RectifiedPair(left, right)
         small = self.rectify_small(left, small_wh) if small_wh is not None else None
+        w, h = self.calibration.image_size
+        right_half = None
+        if small is not None and tuple(small_wh) == (w // 2, h // 2) and w % 2 == 0 and h % 2 == 0:
+            # The detector's scale is 1:2, the coarse search's commonest level: it reads the left eye there
+            # and the right eye's strips, rectified at half size where it reads them.
+            right_half = LazyEye(cv2.resize(right, (w // 2, h // 2), interpolation=cv2.INTER_AREA),
+                                 self._maps_at((w // 2, h // 2), 1), self.interpolation, fill)
         return RectifiedPair(LazyEye(left, self._maps[0], self.interpolation, fill),
-                             LazyEye(right, self._maps[1], self.interpolation, fill), small)
+                             LazyEye(right, self._maps[1], self.interpolation, fill), small, right_half)
 
     def rectify_small(self, left: np.ndarray, small_wh: tuple[int, int]) -> np.ndarray:
         """The left eye rectified straight at small_wh (W, H): raw box-averaged to that size, then remapped.
@@ -85,24 +93,27 @@ class Rectifier:
         level or two), for a quarter of the remap at 2:1.
         """
         small_wh = (int(small_wh[0]), int(small_wh[1]))
-        maps = self._small_maps.get(small_wh)
-        if maps is None:
-            maps = self._small_maps[small_wh] = self._maps_at(small_wh)
         raw_small = cv2.resize(left, small_wh, interpolation=cv2.INTER_AREA)
+        maps = self._maps_at(small_wh, 0)
         return cv2.remap(raw_small, maps[0], maps[1], self.interpolation, borderMode=cv2.BORDER_CONSTANT)
 
-    def _maps_at(self, small_wh: tuple[int, int]):
-        """Left-eye maps from a raw image downscaled to small_wh to the rectified image at small_wh.
+    def _maps_at(self, small_wh: tuple[int, int], eye: int) -> tuple[np.ndarray, np.ndarray]:
+        """One eye's maps (0 left, 1 right) from its raw image downscaled to small_wh to its rectified image at
+        small_wh; made once per size.
 
         Pixel centres: a full-resolution x is (x + 0.5) * s - 0.5 at scale s, so K and P are scaled by s and
         shifted by (s - 1) / 2; the distortion is in normalized coordinates and does not change.
         """
-        cal = self.calibration
-        w, h = cal.image_size
-        sx, sy = small_wh[0] / w, small_wh[1] / h
-        S = np.array([[sx, 0.0, (sx - 1) / 2], [0.0, sy, (sy - 1) / 2], [0.0, 0.0, 1.0]])
-        return cv2.initUndistortRectifyMap(S @ cal.K1, cal.D1, cal.rect.R1, S @ cal.rect.P1[:, :3], small_wh,
-                                           cv2.CV_16SC2)
+        key = (eye, small_wh)
+        if key not in self._small_maps:
+            cal = self.calibration
+            w, h = cal.image_size
+            sx, sy = small_wh[0] / w, small_wh[1] / h
+            S = np.array([[sx, 0.0, (sx - 1) / 2], [0.0, sy, (sy - 1) / 2], [0.0, 0.0, 1.0]])
+            K, D, R, P = (cal.K1, cal.D1, cal.rect.R1, cal.rect.P1) if eye == 0 else (cal.K2, cal.D2, cal.rect.R2,
+                                                                                    cal.rect.P2)
+            self._small_maps[key] = cv2.initUndistortRectifyMap(S @ K, D, R, S @ P[:, :3], small_wh, cv2.CV_16SC2)
+        return self._small_maps[key]
 
     def raw_to_rect_px(self, xy_raw_px: np.ndarray, eye: str = "left") -> np.ndarray:
         """Raw (distorted) pixels (N, 2) of one eye -> rectified pixels (N, 2); e.g. to map sim truth boxes."""
@@ -183,6 +194,12 @@ class RectifiedPair:
     left: np.ndarray | LazyEye
     right: np.ndarray | LazyEye
     left_small: np.ndarray | None = None
+    right_half: LazyEye | None = None  # the right eye at half size, lazy; only when left_small is at half size
+
+    @property
+    def half(self) -> tuple[np.ndarray, LazyEye] | None:
+        """(left, right) at exactly half size, for the coarse stereo search; None when there is no such pair."""
+        return None if self.right_half is None else (self.left_small, self.right_half)
 
 
 def eye_image(eye: np.ndarray | LazyEye) -> np.ndarray:

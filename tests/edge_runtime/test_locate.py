@@ -488,3 +488,35 @@ def test_every_pixel_the_coarse_kernel_reads_is_remapped_first():
     locator._kernels = Checking()
     locator.locate(lazy.left, lazy.right, _dets([b for b in boxes if b is not None]), refine=False)
     assert len(checked) >= 6
+
+
+def test_the_coarse_search_on_the_half_size_pair_agrees_with_the_full_resolution_one():
+    """With the detector at 1:2 the loop hands locate the pair at half size (RectifiedPair.half): the coarse
+    search then reads it instead of averaging the full-resolution eyes. On 111 boxes of 12 scenes the reasons
+    were all the same and the disparities within 0.22 px; here 3 scenes, within 0.5 px."""
+    rig = sim_rig("distorted")
+    cal = sim_calibration(rig)
+    rectifier, locator = Rectifier(cal), Locator(cal)
+    n = 0
+    for seed in (1001, 1004, 1005):
+        sample = synthesize(rig, seed, SceneConfig(distance_m=(1.0, 2.5)), Conditions.preset("cold"))
+        owner = sample.render.left.owner
+        boxes = [_face_box_rect(cal, rig, sample.render.scene.carton(t.carton_id), owner)
+                 for t in sample.truth if not t.left.ignore]
+        dets = _dets([b for b in boxes if b is not None])
+        want = locator.locate(*rectifier.rectify(sample.left, sample.right), dets, refine=False)
+        pair = rectifier.rectify_lazy(sample.left, sample.right, small_wh=(640, 360), fill=0)
+        assert pair.half is not None and pair.half[0].shape == (360, 640, 3)
+        got = locator.locate(pair.left, pair.right, dets, refine=False, half=pair.half)
+        assert got.reason == want.reason
+        both = got.ok & want.ok
+        assert np.abs(got.disparity_px[both] - want.disparity_px[both]).max() < 0.5
+        assert np.abs(got.confidence - want.confidence).max() < 0.1
+        # Boxes whose template (the inner part) is at level 1 and up read the half-size pair only; the
+        # full-resolution eyes are read for level-0 templates (under ~6000 px) alone.
+        small = [b for b in dets if (inner := locator._inner(b[:4], locator.inner_frac, 1280, 720)) is not None
+                 and locator._level(inner) == 0]
+        assert pair.left.remapped_px + pair.right.remapped_px < (0.25 if small else 0.001) * pair.left.image[..., 0].size
+        assert pair.right_half.remapped_px > 0
+        n += int(both.sum())
+    assert n >= 15
