@@ -86,6 +86,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "shape (default 300)")
     parser.add_argument("--no-variants", action="store_true", help="skip the variant table and the op profile")
     parser.add_argument("--no-overlap", action="store_true", help="skip the second-thread capture run")
+    parser.add_argument("--no-calibrated", action="store_true", help="skip the loop on the distorted sim rig "
+                        "with its calibration (real remaps, as a ZED 2i's raw frames need)")
     parser.add_argument("--no-first-command", action="store_true", help="skip the fresh-process start-up run")
     parser.add_argument("--quick", action="store_true", help="small counts everywhere: a smoke test, not figures")
     parser.add_argument("--note", default="", help="a sentence about the machine's state, printed in the report")
@@ -138,6 +140,7 @@ def _options(args: argparse.Namespace):
         cache=None if args.no_variants else args.cache, variants=tuple(args.variants), scales=tuple(args.scales),
         sizes=tuple(args.imgsz), precisions=tuple(args.precision), overlap=not args.no_overlap,
         first_command=not args.no_first_command, profile_ops=not args.no_variants, machine_note=args.note,
+        calibrated=not args.no_calibrated,
     )
     if args.quick:
         opts.frames, opts.warmup, opts.variant_frames, opts.peer_frames = min(args.frames, 20), 3, 5, 5
@@ -174,6 +177,11 @@ def _print_summary(r: dict) -> None:
     print("  peers p50 ms (ratio): " + ", ".join(
         f"{k} {v['p50']:.1f} ({v['ratio']:.2f})" if v["p50"] is not None else f"{k} n/a"
         for k, v in h["peers"].items()))
+    if "calibrated" in h:
+        c = h["calibrated"]
+        print(f"  with a real calibration ({c['rig']} sim rig): end-to-end p50 {c['e2e_p50']:.1f} ms, ratio "
+              f"{c['overhead_ratio']:.3f}; rectify p50 {c['rectify_p50']:.2f} ms (both eyes whole: "
+              f"{c['rectify_whole_p50']:.2f} ms), locate {c['locate_p50']:.2f} ms")
     if "overlap" in h:
         print(f"  capture+rectify overlapped: e2e p50 {h['overlap']['e2e_p50']:.1f} ms, {h['overlap']['fps']:.1f} FPS")
     if h.get("first_command_s") is not None:

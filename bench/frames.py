@@ -37,13 +37,16 @@ class SimFrame:
         return self.side_by_side[:, : self.side_by_side.shape[1] // 2]
 
 
-def render_frames(stacks: int = 4, per_stack: int = 2, first_seed: int = FIRST_SEED) -> list[SimFrame]:
-    """`stacks` scenes x `per_stack` noise draws each, rendered by sim.live.LiveStack."""
+def render_frames(stacks: int = 4, per_stack: int = 2, first_seed: int = FIRST_SEED, rig: str = "zed2i") -> list[SimFrame]:
+    """`stacks` scenes x `per_stack` noise draws each, rendered by sim.live.LiveStack with the named sim rig
+    (calib.sim_rig.RIGS: "zed2i", ideal, so rectify passes its frames through; "distorted", a real remap)."""
+    from calib.sim_rig import sim_rig
     from sim.live import LiveStack
 
+    camera = sim_rig(rig)
     frames = []
     for seed in range(first_seed, first_seed + stacks):
-        stack = LiveStack(seed=seed)
+        stack = LiveStack(seed=seed, rig=camera)
         for _ in range(per_stack):
             left, right, truth = stack.frame()
             frames.append(SimFrame(np.concatenate((left, right), axis=1), truth))

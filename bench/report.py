@@ -185,8 +185,13 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
                   if "map50_95_change" in q else "")
         lines.append(f"| INT8 vs FP32, trained weights at {hw} | {q['speedup']:.2f}x faster inference "
                      f"({q['fp32_p50']:.1f} -> {q['int8_p50']:.1f} ms){change} |")
-    lines += ["", _stage_section(r, rel, figures), _overhead_section(r), _overlap_section(r), _peer_section(r), _variant_section(r, rel,
-              figures), _ghost_section(r), _shape_section(r), _first_command_section(r), _method_section()]
+    if "calibrated" in h:
+        c = h["calibrated"]
+        lines.append(f"| with a real calibration ({c['rig']} sim rig): end-to-end p50 / p99, ratio | "
+                     f"{_f(c['e2e_p50'])} / {_f(c['e2e_p99'])} ms, {_f(c['overhead_ratio'], 3)} |")
+    lines += ["", _stage_section(r, rel, figures), _overhead_section(r), _calibrated_section(r), _overlap_section(r),
+              _peer_section(r), _variant_section(r, rel, figures), _ghost_section(r), _shape_section(r),
+              _first_command_section(r), _method_section()]
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -271,6 +276,42 @@ def _overhead_section(r: dict[str, Any]) -> str:
     return "## What the loop costs beyond inference\n\n" + " ".join(text) + "\n"
 
 
+def _calibrated_section(r: dict[str, Any]) -> str:
+    """The loop with real remaps: the distorted sim rig's frames and its exact calibration."""
+    c = r.get("loop_calibrated")
+    if not c:
+        return ""
+    a = r["loop"]
+    e2e, bare = c["e2e_ms"]["p50"], c["bare_infer_ms"]["p50"]
+    whole = c["rectify_whole_ms"].get("p50")
+    out = ["## With a real calibration", "",
+           "The sim rig above is ideal: its raw frames are already rectified, so its calibration is the identity and "
+           "rectify passes them through. A ZED 2i's raw side-by-side frames are not (lens distortion, the eyes not "
+           "quite parallel), and on the edge box rectify then has real work. This run repeats the loop on the "
+           "distorted sim rig (barrel distortion, toe-in, a vertical offset; `calib.sim_rig`) with its exact "
+           f"calibration: {c['frames']} frames, {c['detections_per_frame']} detections and "
+           f"{c['located_per_frame']} located faces a frame.", "",
+           "| stage | ideal rig p50 ms | distorted rig p50 ms | p95 | p99 |", "|---|---|---|---|---|"]
+    for name in STAGES:
+        s = c["stage_ms"][name]
+        out.append(f"| {name} | {_f(a['stage_ms'][name]['p50'], 2)} | {_f(s['p50'], 2)} | {_f(s['p95'], 2)} | "
+                   f"{_f(s['p99'], 2)} |")
+    out.append(f"| **end-to-end** | **{_f(a['e2e_ms']['p50'], 2)}** | **{_f(e2e, 2)}** | {_f(c['e2e_ms']['p95'], 2)} | "
+               f"{_f(c['e2e_ms']['p99'], 2)} |")
+    out += ["", f"End-to-end p50 {e2e:.1f} ms against bare inference p50 {bare:.1f} ms (measured between this "
+            f"loop's rounds): ratio {c['overhead_ratio']:.3f}, {e2e - bare:.2f} ms beyond inference. Remapping both "
+            f"eyes whole, as `Rectifier.rectify` does, took {_f(whole, 2)} ms p50 a frame right after an inference. "
+            "The loop does less (`Rectifier.rectify_lazy`): the rectify stage makes only the left eye at the "
+            "detector's scale (the raw eye box-averaged to the letterbox's resized size, then remapped with maps "
+            "made for that size), which the letterbox then takes as it is; with the detector at 1:2, as the shipped "
+            "model is on 1280x720 eyes, the coarse stereo search reads that and the right eye at half size, "
+            "remapped only where a box's strip is (inside the locate stage). Full resolution is remapped only "
+            "where something reads it: small templates, and the refine of the chosen carton while the first move "
+            "travels. `docs/notes/2026-12-22/probes/lazy_ab.py` swaps the lazy and the whole remap in one "
+            "process.", ""]
+    return "\n".join(out)
+
+
 def _overlap_section(r: dict[str, Any]) -> str:
     if "loop_overlap" not in r:
         return ""
@@ -286,7 +327,8 @@ def _overlap_section(r: dict[str, Any]) -> str:
         f"Overlapped: {_pct(b['fps'], a['fps'])} FPS, {_pct(b['e2e_ms']['p50'], a['e2e_ms']['p50'])} end-to-end "
         f"p50, {_pct(b['stage_ms']['infer']['p50'], a['stage_ms']['infer']['p50'])} inference p50. " +
         ("It helps on both counts here." if better else
-         "It does not pay on 2 cores: capture and rectify are a small share of a frame, the second thread "
+         "It does not pay on 2 cores: capture and rectify (the ideal rig's pass-through) are a small share of a "
+         "frame, the second thread "
          "competes with ONNX Runtime's two threads for the same cores, and a prefetched frame waits for the main "
          "thread, so it is older when it is used. The loop stays single-threaded."), ""])
 

@@ -59,6 +59,7 @@ class BenchOptions:
     first_command_frames: int = 30  # frames that process runs after its first, for its RSS
     headline_e2e: tuple[str, str, tuple[int, int], str] | None = ("all", "s", (640, 640), "int8")
     calibration: Path | None = None
+    calibrated: bool = True  # also run the loop on the distorted sim rig with its calibration (real remaps)
     profile_ops: bool = True  # the per-op breakdown behind the Ghost question
     machine_note: str = ""
 
@@ -159,6 +160,38 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
     }
 
 
+def calibrated_loop(opts: BenchOptions) -> dict:
+    """The loop on frames of the distorted sim rig (barrel distortion, toe-in: what a ZED 2i's raw frames need)
+    with the rig's exact calibration, so rectify does real work, as on the edge box; with bare inference and a
+    whole-pair remap (Rectifier.rectify, what the loop avoids) timed between its rounds."""
+    from calib.sim_rig import sim_calibration, sim_rig
+    from edge_runtime.rectify import Rectifier
+
+    frames = render_frames(opts.stacks, opts.per_stack, rig="distorted")
+    calibration = sim_calibration(sim_rig("distorted"))
+    rectifier = Rectifier(calibration)
+    bare = peers.BareOrt(opts.model, [f.left for f in frames], opts.threads, opts.warmup)
+    whole: list[float] = []
+
+    def between() -> None:
+        bare.run(opts.peer_frames // ROUNDS + 1)
+        for f in frames[:4]:  # right after an inference, as the loop would remap
+            t = time.monotonic()
+            rectifier.rectify(f.side_by_side[:, :f.left.shape[1]], f.side_by_side[:, f.left.shape[1]:])
+            whole.append((time.monotonic() - t) * 1e3)
+            bare.run(1)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = calibration.save(Path(tmp) / "distorted_sim_calib.json")
+        cal_opts = BenchOptions(**{**opts.__dict__, "calibration": path})
+        loop = loop_run(opts.model, frames, cal_opts, n=max(20, opts.frames // 2), between=between, rounds=ROUNDS)
+    loop["rig"] = "distorted"
+    loop["bare_infer_ms"] = stats(bare.ms)
+    loop["rectify_whole_ms"] = stats(whole)
+    loop["overhead_ratio"] = round(loop["e2e_ms"]["p50"] / loop["bare_infer_ms"]["p50"], 3)
+    return loop
+
+
 def first_command(model: Path, frames, threads: int, n_frames: int = 30) -> dict:
     """Start a fresh Python process that runs the loop for n_frames; its start-to-first-command time and RSS."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -225,6 +258,9 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
         loop = loop_run(opts.model, frames, opts, between=between, rounds=ROUNDS)
         result["wake_floor"] = wake.summary()
     result["loop"] = loop
+    if opts.calibrated:
+        progress("loop on the distorted sim rig with its calibration: real remaps")
+        result["loop_calibrated"] = calibrated_loop(opts)
     if opts.overlap:
         progress("loop with capture+rectify overlapped in a second thread")
         result["loop_overlap"] = loop_run(opts.model, frames, opts, overlap=True)
@@ -334,6 +370,12 @@ def headline(r: dict[str, Any]) -> dict[str, Any]:
         "sgemm_gflops": r["sgemm_gflops"]["best"],
         "wake_floor": r.get("wake_floor"),  # older bench.json files have none
     }
+    if "loop_calibrated" in r:
+        c = r["loop_calibrated"]
+        h["calibrated"] = {"rig": c["rig"], "e2e_p50": c["e2e_ms"]["p50"], "e2e_p99": c["e2e_ms"]["p99"],
+                           "bare_infer_p50": c["bare_infer_ms"]["p50"], "overhead_ratio": c["overhead_ratio"],
+                           "rectify_p50": c["stage_ms"]["rectify"]["p50"], "locate_p50": c["stage_ms"]["locate"]["p50"],
+                           "rectify_whole_p50": c["rectify_whole_ms"].get("p50")}
     if "loop_overlap" in r:
         h["overlap"] = {"e2e_p50": r["loop_overlap"]["e2e_ms"]["p50"], "fps": r["loop_overlap"]["fps"]}
     h.update(int8_vs_fp32(r.get("shapes") or []))

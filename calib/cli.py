@@ -82,6 +82,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     p = sub.add_parser("from-sim", help="write the synthetic rig's exact calibration")
     p.add_argument("--out", default=str(DEFAULT_SIM_CALIB), help=f"default: {DEFAULT_SIM_CALIB.name} in the package")
+    p.add_argument("--rig", choices=RIGS, default="zed2i",
+                   help="zed2i (ideal, the default camera) or distorted (a real remap; `--source 'sim?rig=distorted'`)")
 
     p = sub.add_parser("locate-bench", help="localization error of the locate stage on synthetic scenes",
                        description="Rectify and locate cartons in fresh sim scenes; compare each located face "
@@ -222,9 +224,12 @@ def _cmd_import_zed(args) -> int:
 
 
 def _cmd_from_sim(args) -> int:
-    from calib.sim_rig import sim_calibration
+    from calib.sim_rig import sim_calibration, sim_rig
 
-    cal = sim_calibration()
+    if args.rig != "zed2i" and Path(args.out).resolve() == DEFAULT_SIM_CALIB.resolve():
+        raise CalibrationError(f"from-sim --rig {args.rig}: name the file with --out (the default one is the "
+                               "ideal rig's, which the loop uses when no calibration is configured)")
+    cal = sim_calibration(sim_rig(args.rig))
     print(f"wrote {cal.save(args.out)}: {cal.source}")
     return 0
 

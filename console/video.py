@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from console.bridge import ConsoleBridge, Snapshot
+from edge_runtime.rectify import eye_image
 
 log = logging.getLogger("coldpick.console.video")
 
@@ -42,7 +43,7 @@ class EncodedFrame:
 
 def annotate(snapshot: Snapshot, width_px: int) -> np.ndarray:
     """A downscaled copy of the frame with every detection drawn and numbered; (h, width_px, 3) uint8."""
-    frame = snapshot.frame_bgr
+    frame = eye_image(snapshot.frame_bgr)  # a lazy eye: remapped whole here, on the encoder's thread
     h, w = frame.shape[:2]
     scale = min(1.0, width_px / w)
     if scale < 1.0:

@@ -275,8 +275,17 @@ class SimBackend(Backend):
         from sim.live import LiveStack  # the synthetic warehouse: numpy + OpenCV only
 
         self.params = params
+        options = _sim_options(params)
+        if "rig" in options:  # calib.sim_rig.RIGS: "distorted" needs its own calibration (coldpick calib from-sim)
+            from calib.errors import CalibrationError
+            from calib.sim_rig import sim_rig
+
+            try:
+                options["rig"] = sim_rig(str(options["rig"]))
+            except CalibrationError as exc:
+                raise SourceError(f"sim: {exc}") from None
         try:
-            self.stack = LiveStack(seed=seed, **_sim_options(params))
+            self.stack = LiveStack(seed=seed, **options)
         except TypeError as exc:
             raise SourceError(f"sim: bad option in the URL: {exc}") from None
         self.dropout_after = int(params.get("dropout_after", 0))

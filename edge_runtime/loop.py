@@ -71,7 +71,7 @@ class Seen:
     refine_ms: float = 0.0  # time spent in refine calls (during the first move of the pick), wall ms
 
     def left_image(self) -> np.ndarray | None:
-        """The whole left rectified image (for the console; a lazy eye is completed now, off the loop's path)."""
+        """The whole left rectified image (a lazy eye's is remapped whole into a new array: rectify.eye_image)."""
         return None if self.left_rect is None else eye_image(self.left_rect)
 
 
@@ -669,7 +669,7 @@ class EdgeLoop:
                  for i in np.flatnonzero(seen.ok)]
         status = self.picker.last_status  # read by the planner for this frame: no second round trip
         self.bridge.publish(Snapshot(
-            seq=frame.seq, t_capture=frame.t_capture, frame_bgr=seen.left_image(), dets=seen.dets,
+            seq=frame.seq, t_capture=frame.t_capture, frame_bgr=seen.left_rect, dets=seen.dets,
             xyz_world_m=seen.xyz_world_m, pick_queue=queue,
             target=next((q for q in queue if q["state"] == "next"), None),
             stage_ms=dict(seen.stage_ms), e2e_ms=e2e_ms, link=self.link.stats, mcu=status,

@@ -136,8 +136,8 @@ class LazyEye:
 
     `image` is the (H, W, 3) buffer; only what `ensure` (or `rows`, `full`) has been asked for holds the
     rectified pixels, the rest is unset. A region inside one already done is not remapped again; regions
-    that overlap are (the same pixels come out). Thread-safe: the console may complete the image while the
-    loop reads regions of it.
+    that overlap are (the same pixels come out). `ensure` takes a lock; `whole` (the console's view, on its
+    own thread) remaps into a new array and takes none, so it never holds up the loop.
     """
 
     def __init__(self, raw: np.ndarray, maps: tuple[np.ndarray, np.ndarray], interpolation: int = cv2.INTER_LINEAR,
@@ -182,8 +182,15 @@ class LazyEye:
         return self.ensure(r0, r1, 0, self.shape[1])
 
     def full(self) -> np.ndarray:
-        """The whole eye rectified (for display); returns `image`."""
+        """The whole eye rectified in `image`; returns `image`."""
         return self.ensure(0, self.shape[0], 0, self.shape[1])
+
+    def whole(self) -> np.ndarray:
+        """The whole eye rectified into a new array, without taking the lock or touching `image`: for another
+        thread (the console's encoder), which must not hold up the loop's reads."""
+        if self._rows_done.all():
+            return self.image
+        return cv2.remap(self.raw, self._m1, self._m2, self.interpolation, borderMode=cv2.BORDER_CONSTANT)
 
 
 @dataclass
@@ -203,5 +210,5 @@ class RectifiedPair:
 
 
 def eye_image(eye: np.ndarray | LazyEye) -> np.ndarray:
-    """The whole rectified image of an eye (a LazyEye is completed first)."""
-    return eye.full() if isinstance(eye, LazyEye) else eye
+    """The whole rectified image of an eye (a LazyEye's, remapped into a new array: LazyEye.whole)."""
+    return eye.whole() if isinstance(eye, LazyEye) else eye

@@ -64,6 +64,11 @@ def test_json_headline_is_the_last_line(tiny_run):
     # inferences (process CPU up to 2x wall on 2 threads) and less through a frame's other stages: on this tiny
     # model a fresh-clone CI run gave 0.715 (the frame's refine, once inside the span, had hidden that).
     assert head["cpu_overhead_ratio"] >= 0.4
+    # The loop again with real remaps (the distorted sim rig, its calibration): the lazy rectify stage against
+    # remapping both eyes whole.
+    cal = head["calibrated"]
+    assert cal["rig"] == "distorted" and cal["e2e_p50"] > 0 and cal["overhead_ratio"] > 0
+    assert 0 < cal["rectify_p50"] < cal["rectify_whole_p50"]
 
 
 def test_report_has_every_stage_the_variant_row_and_the_figures(tiny_run):
@@ -84,6 +89,11 @@ def test_report_has_every_stage_the_variant_row_and_the_figures(tiny_run):
         assert heading in text
     assert "(report/stages.png)" in text
     assert "wake-up floor" in text and "bench.floor.PtyPing" in text
+    assert "## With a real calibration" in text and "with a real calibration (distorted sim rig)" in text
+    cal = full["loop_calibrated"]
+    assert cal["frames"] == 20 and cal["stage_ms"]["rectify"]["p50"] > loop["stage_ms"]["rectify"]["p50"]
+    stage_sum = [sum(cal["samples_ms"][s][i] for s in cal["stage_ms"]) for i in range(cal["frames"])]
+    assert all(s <= e + 0.5 for s, e in zip(stage_sum, cal["samples_ms"]["e2e"]))
 
 
 def test_render_rebuilds_the_same_page_from_the_saved_json(tiny_run, tmp_path):

@@ -89,6 +89,23 @@ def test_full_pick_cycle_removes_the_picked_cartons_from_the_stack(make_loop):
     assert all(loop.config.workspace.contains(m) for m in moves)
 
 
+def test_the_loop_picks_on_a_distorted_rig_with_its_calibration(make_loop, tmp_path):
+    """A real calibration (`sim?rig=distorted`: barrel distortion, toe-in, as a ZED 2i's raw frames): the loop
+    rectifies only what it reads, and still finds, locates and picks, as accurately."""
+    cal = tmp_path / "distorted.json"
+    out = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "calib", "from-sim", "--rig", "distorted",
+                          "--out", str(cal)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and cal.is_file(), out.stderr
+    loop, scene, emulator = make_loop("sim?rig=distorted", **{"stereo.calibration": str(cal)})
+    assert not loop.perceive.rectifier.identity
+    records = []
+    summary = loop.run(picks=2, on_pick=records.append).summary()
+    assert summary["picks_ok"] == 2 and summary["picks_failed"] == 0
+    assert all(r.error_mm is not None and r.error_mm < LOC_ERROR_BOUND_MM for r in records)
+    assert summary["loc_error_mm"]["mean"] < LOC_ERROR_BOUND_MM / 2
+    assert len(emulator.log_entries("grip")) == 2 and not executed_twice(emulator)
+
+
 def test_empty_frames_stop_the_run_only_when_they_come_in_a_row(make_loop):
     # The real perception, with every other frame's detections taken away: empty, pick, empty, pick, ...
     # With planner.empty_frames_to_stop = 2 the run must reach its 3 picks; counting empty frames over the

@@ -40,3 +40,18 @@ def test_lazy_rectification_finds_and_locates_what_the_full_remap_does(perceptio
     assert abs(int(seen.ok.sum()) - int(located.ok.sum())) <= 1
     # The console's view is the whole left eye, the same as the full remap's.
     assert np.array_equal(seen.left_image(), full_l)
+
+
+def test_the_console_draws_the_whole_left_eye_without_touching_the_loops_buffer(perception):
+    from console.bridge import Snapshot
+    from console.video import annotate
+
+    left, right, _truth = LiveStack(seed=1001, rig=RIG).frame()
+    seen = perception(StereoFrame(left, right, time.monotonic(), 0, None))
+    lazy = seen.left_rect
+    before = (lazy.remapped_px, lazy.image.copy())
+    full_l, _r = perception.rectifier.rectify(left, right)
+    got = annotate(Snapshot(seq=1, t_capture=0.0, frame_bgr=lazy, dets=seen.dets, xyz_world_m=seen.xyz_world_m), 960)
+    want = annotate(Snapshot(seq=1, t_capture=0.0, frame_bgr=full_l, dets=seen.dets, xyz_world_m=seen.xyz_world_m), 960)
+    assert got.shape == (540, 960, 3) and np.array_equal(got, want)
+    assert lazy.remapped_px == before[0] and np.array_equal(lazy.image, before[1])
