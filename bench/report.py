@@ -239,8 +239,8 @@ def _overhead_section(r: dict[str, Any]) -> str:
            f"{h['overhead_ratio']:.3f}, so the 10% budget is {'met' if met else 'NOT met'} on this run. "
            f"The loop spends {beyond:.2f} ms beyond inference. The budget is a tenth of inference, so those "
            f"{beyond:.2f} ms fit it only where inference takes {10 * beyond:.0f} ms or more. On a faster or idler "
-           f"host both shrink, inference the most, so the ratio rises (on the 2-vCPU VM these pages were made on: "
-           f"1.09 with inference at 34 ms, 1.16 at 15 ms). "
+           f"host both shrink, inference the most, so the ratio rises (the 2-vCPU VM these pages are made on runs "
+           f"inference at 15 ms in some hours and 34 ms in others; docs/notes/ has runs at both). "
            f"By stage p50 (medians do not add up exactly): " +
            ", ".join(f"{name} {ms:.2f} ms" for ms, name in others) + "."]
     if loop.get("to_write_ms", {}).get("n"):
