@@ -302,7 +302,7 @@ def _calibrated_section(r: dict[str, Any]) -> str:
             f"loop's rounds): ratio {c['overhead_ratio']:.3f}, {e2e - bare:.2f} ms beyond inference. Remapping both "
             f"eyes whole, as `Rectifier.rectify` does, took {_f(whole, 2)} ms p50 a frame right after an inference. "
             "The loop does less (`Rectifier.rectify_lazy`): the rectify stage makes only the left eye at the "
-            "detector's scale (the raw eye box-averaged to the letterbox's resized size, then remapped with maps "
+            "detector's scale (the raw eye resized to the letterbox's size as the letterbox would, then remapped with maps "
             "made for that size), which the letterbox then takes as it is; with the detector at 1:2, as the shipped "
             "model is on 1280x720 eyes, the coarse stereo search reads that and the right eye at half size, "
             "remapped only where a box's strip is (inside the locate stage). Full resolution is remapped only "

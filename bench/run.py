@@ -6,6 +6,7 @@ bench.report turns into Markdown and PNGs; `coldpick bench --json` prints its he
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -183,7 +184,7 @@ def calibrated_loop(opts: BenchOptions) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         path = calibration.save(Path(tmp) / "distorted_sim_calib.json")
-        cal_opts = BenchOptions(**{**opts.__dict__, "calibration": path})
+        cal_opts = dataclasses.replace(opts, calibration=path)
         loop = loop_run(opts.model, frames, cal_opts, n=max(20, opts.frames // 2), between=between, rounds=ROUNDS)
     loop["rig"] = "distorted"
     loop["bare_infer_ms"] = stats(bare.ms)

@@ -175,15 +175,18 @@ class Locator:
                half: tuple[np.ndarray, LazyEye] | None = None) -> Located:
         """Face centres for dets (M, >=4) xyxy_px in the left rectified image; coarse only if not refine.
 
-        half: the pair rectified at exactly half size (rectify.RectifiedPair.half). The coarse search of a box
-        at level 1 or more then reads it instead of averaging the full-resolution eyes (what the loop does with
-        a real calibration, so that it remaps only the right eye's strips, and at a quarter of the pixels).
+        half: the pair rectified at exactly half size (rectify.RectifiedPair.half). Without refine, the coarse
+        search of a box at level 1 or more then reads it instead of averaging the full-resolution eyes (what the
+        loop does with a real calibration, so that it remaps only the right eye's strips, and at a quarter of
+        the pixels); with refine it is not used.
         """
         t0 = time.monotonic()
         dets = np.asarray(dets, np.float64)
         dets = dets.reshape(-1, dets.shape[-1] if dets.ndim == 2 else 6)
         m = len(dets)
-        pair = _Pair(left_rect, right_rect, half)
+        # The half-size pair serves the coarse pass alone: with refine, the coarse starts are the full-resolution
+        # ones, as refine_one's are, so that the two give the same faces.
+        pair = _Pair(left_rect, right_rect, None if refine else half)
         if self.method == "box":
             # Python floats, not numpy rows: the coarse pass is per-box scalar work right after inference,
             # where every numpy scalar call is paid cold.

@@ -9,7 +9,7 @@ stage passes the frames through without a copy: `identity` says so and costs not
 A real calibration (a ZED 2i's raw frames are distorted) makes the remap the loop's dearest stage after
 inference: both 1280x720 eyes took 7.6 ms on the 2-vCPU box with the machine to itself, 15.7 ms in the loop.
 So the loop rectifies only what it reads (`rectify_lazy`): the detector's input is rectified at its own scale
-(the raw left eye box-averaged to the letterbox's size, then remapped with maps made for that size: a quarter
+(the raw left eye resized to the letterbox's size, then remapped with maps made for that size: a quarter
 of the pixels), and each eye at full resolution only where the locate stage reads it (`LazyEye.ensure`).
 
     rectifier = Rectifier(calibration)
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -81,19 +82,21 @@ class Rectifier:
         if small is not None and tuple(small_wh) == (w // 2, h // 2) and w % 2 == 0 and h % 2 == 0:
             # The detector's scale is 1:2, the coarse search's commonest level: it reads the left eye there
             # and the right eye's strips, rectified at half size where it reads them.
-            right_half = LazyEye(cv2.resize(right, (w // 2, h // 2), interpolation=cv2.INTER_AREA),
-                                 self._maps_at((w // 2, h // 2), 1), self.interpolation, fill)
+            right_half = LazyEye(lambda: cv2.resize(right, (w // 2, h // 2), interpolation=cv2.INTER_LINEAR),
+                                 self._maps_at((w // 2, h // 2), 1), self.interpolation, fill,
+                                 shape=(h // 2, w // 2, right.shape[2]))
         return RectifiedPair(LazyEye(left, self._maps[0], self.interpolation, fill),
                              LazyEye(right, self._maps[1], self.interpolation, fill), small, right_half)
 
     def rectify_small(self, left: np.ndarray, small_wh: tuple[int, int]) -> np.ndarray:
-        """The left eye rectified straight at small_wh (W, H): raw box-averaged to that size, then remapped.
+        """The left eye rectified straight at small_wh (W, H): raw resized to that size as the letterbox resizes
+        (INTER_LINEAR, as training and `coldpick eval` do; at 1:2 that is the 2x2 average), then remapped.
 
         What cv2.resize of the full rectified eye gives, up to the order of two filters (tests: within a grey
         level or two), for a quarter of the remap at 2:1.
         """
         small_wh = (int(small_wh[0]), int(small_wh[1]))
-        raw_small = cv2.resize(left, small_wh, interpolation=cv2.INTER_AREA)
+        raw_small = cv2.resize(left, small_wh, interpolation=cv2.INTER_LINEAR)
         maps = self._maps_at(small_wh, 0)
         return cv2.remap(raw_small, maps[0], maps[1], self.interpolation, borderMode=cv2.BORDER_CONSTANT)
 
@@ -140,12 +143,14 @@ class LazyEye:
     own thread) remaps into a new array and takes none, so it never holds up the loop.
     """
 
-    def __init__(self, raw: np.ndarray, maps: tuple[np.ndarray, np.ndarray], interpolation: int = cv2.INTER_LINEAR,
-                 fill: int | None = None):
-        self.raw = raw
+    def __init__(self, raw: Any, maps: tuple[np.ndarray, np.ndarray], interpolation: int = cv2.INTER_LINEAR,
+                 fill: int | None = None, shape: tuple[int, ...] | None = None):
+        self.raw = raw  # the raw image, or a callable making it on first use (then `shape` is the image's)
         self._m1, self._m2 = maps
         self.interpolation = interpolation
-        self.image = np.empty_like(raw) if fill is None else np.full_like(raw, fill)  # fill: tests spot unread pixels
+        shape = raw.shape if shape is None else tuple(shape)
+        # fill: what unread pixels hold (tests spot a read that skipped ensure)
+        self.image = np.empty(shape, np.uint8) if fill is None else np.full(shape, fill, np.uint8)
         self.shape, self.ndim = self.image.shape, self.image.ndim
         self._done: list[tuple[int, int, int, int]] = []  # regions remapped (r0, r1, c0, c1)
         self._rows_done = np.zeros(self.shape[0], bool)  # rows remapped whole
@@ -166,14 +171,17 @@ class LazyEye:
             if self._rows_done[r0:r1].all() or any(a <= r0 and r1 <= b and c <= c0 and c1 <= d
                                                    for a, b, c, d in self._done):
                 return self.image
-            if c0 == 0 and c1 == w:
+            whole_rows = c0 == 0 and c1 == w
+            if whole_rows:
                 todo = np.flatnonzero(~self._rows_done[r0:r1])
                 r0, r1 = r0 + int(todo[0]), r0 + int(todo[-1]) + 1
+            cv2.remap(self._source(), self._m1[r0:r1, c0:c1], self._m2[r0:r1, c0:c1], self.interpolation,
+                      dst=self.image[r0:r1, c0:c1], borderMode=cv2.BORDER_CONSTANT)
+            # Marked only once written: whole() reads the marks without the lock (cv2.remap lets go of the GIL).
+            if whole_rows:
                 self._rows_done[r0:r1] = True
             else:
                 self._done.append((r0, r1, c0, c1))
-            cv2.remap(self.raw, self._m1[r0:r1, c0:c1], self._m2[r0:r1, c0:c1], self.interpolation,
-                      dst=self.image[r0:r1, c0:c1], borderMode=cv2.BORDER_CONSTANT)
             self.remapped_px += (r1 - r0) * (c1 - c0)
         return self.image
 
@@ -190,7 +198,15 @@ class LazyEye:
         thread (the console's encoder), which must not hold up the loop's reads."""
         if self._rows_done.all():
             return self.image
-        return cv2.remap(self.raw, self._m1, self._m2, self.interpolation, borderMode=cv2.BORDER_CONSTANT)
+        with self._lock:
+            raw = self._source()
+        return cv2.remap(raw, self._m1, self._m2, self.interpolation, borderMode=cv2.BORDER_CONSTANT)
+
+    def _source(self) -> np.ndarray:
+        """The raw image (made on first use when given as a callable; under the lock)."""
+        if callable(self.raw):
+            self.raw = self.raw()
+        return self.raw
 
 
 @dataclass

@@ -477,17 +477,32 @@ def test_every_pixel_the_coarse_kernel_reads_is_remapped_first():
     lazy = rectifier.rectify_lazy(sample.left, sample.right, fill=0)
     checked = []
 
+    refs = {720: (full_l, full_r)}  # by the images' height: full resolution, or (below) half size
+
     class Checking:
         def coarse(self, left, right, x0, y0, x1, y1, s, dmin, dmax):
+            want_l, want_r = refs[left.shape[0]]
             rows = slice(y0 * s, y1 * s)
-            assert np.array_equal(left[rows, x0 * s:x1 * s], full_l[rows, x0 * s:x1 * s])
-            assert np.array_equal(right[rows, (x0 - dmax) * s:(x1 - dmin) * s], full_r[rows, (x0 - dmax) * s:(x1 - dmin) * s])
-            checked.append(s)
+            assert np.array_equal(left[rows, x0 * s:x1 * s], want_l[rows, x0 * s:x1 * s])
+            assert np.array_equal(right[rows, (x0 - dmax) * s:(x1 - dmin) * s],
+                                  want_r[rows, (x0 - dmax) * s:(x1 - dmin) * s])
+            checked.append((left.shape[0], s))
             return kernels.coarse(left, right, x0, y0, x1, y1, s, dmin, dmax)
 
     locator._kernels = Checking()
-    locator.locate(lazy.left, lazy.right, _dets([b for b in boxes if b is not None]), refine=False)
+    dets = _dets([b for b in boxes if b is not None])
+    locator.locate(lazy.left, lazy.right, dets, refine=False)
     assert len(checked) >= 6
+    # The same on the half-size pair (the loop's coarse pass with the detector at 1:2): its right eye is read
+    # over the strip at the half scale; its left eye is the detector's input, complete.
+    import cv2
+
+    half_r = cv2.remap(cv2.resize(sample.right, (640, 360), interpolation=cv2.INTER_LINEAR),
+                       *rectifier._maps_at((640, 360), 1), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    lazy = rectifier.rectify_lazy(sample.left, sample.right, small_wh=(640, 360), fill=0)
+    refs[360], checked[:] = (lazy.left_small, half_r), []
+    locator.locate(lazy.left, lazy.right, dets, refine=False, half=lazy.half)
+    assert sum(h == 360 for h, _s in checked) >= 3
 
 
 def test_the_coarse_search_on_the_half_size_pair_agrees_with_the_full_resolution_one():

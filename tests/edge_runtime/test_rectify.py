@@ -113,3 +113,33 @@ def test_lazy_pair_of_the_ideal_rig_is_the_raw_frames():
     assert pair.left is left and pair.right is left and pair.left_small is None
     with pytest.raises(CalibrationError, match="right camera images are 640x480"):
         rectifier.rectify_lazy(left, np.zeros((480, 640, 3), np.uint8))
+
+
+def test_the_console_thread_never_gets_rows_not_yet_written(distorted):
+    """LazyEye.whole (the console's thread) reads the done marks without the lock while the loop thread
+    remaps (cv2.remap lets go of the GIL): rows are marked only once written."""
+    import threading
+
+    _rig, _cal, rectifier, _views = distorted
+    raw = np.random.default_rng(0).integers(1, 255, (720, 1280, 3), np.uint8)
+    want = rectifier.rectify(raw, raw)[0]
+    for _ in range(10):
+        eye = rectifier.rectify_lazy(raw, raw, fill=0).left
+        loop = threading.Thread(target=eye.full)
+        loop.start()
+        while not eye._rows_done.all() and loop.is_alive():
+            pass
+        seen = eye.whole().copy()
+        loop.join()
+        assert np.array_equal(seen, want)
+
+
+def test_the_half_size_right_eye_is_made_only_when_read(distorted_scene):
+    rectifier, left, right, _full = distorted_scene
+    pair = rectifier.rectify_lazy(left, right, small_wh=(640, 360))
+    assert callable(pair.right_half.raw) and pair.right_half.shape == (360, 640, 3)
+    pair.right_half.ensure(10, 20, 30, 40)
+    assert pair.right_half.raw.shape == (360, 640, 3)
+    want = cv2.remap(cv2.resize(right, (640, 360), interpolation=cv2.INTER_LINEAR),
+                     *rectifier._maps_at((640, 360), 1), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    assert np.array_equal(pair.right_half.full(), want)

@@ -15,6 +15,7 @@ class SO(orig):
         super().__init__(); self.add_session_config_entry("session.intra_op.allow_spinning", spin)
 D.ort.SessionOptions=SO
 from _setup import loop_parts
+from edge_runtime.rectify import RectifiedPair
 cfg, p, pairs, _dets = loop_parts()
 blobs=[]
 for l,r in pairs:
@@ -24,7 +25,7 @@ def run(n=300):
     for i in range(n):
         l,r=pairs[i%8]
         t=time.perf_counter()
-        s=p.on_rectified(l,r,{})
+        s=p.on_rectified(RectifiedPair(l,r),{})  # the 2026-12-22 signature: a rectify.RectifiedPair
         rec["total"].append((time.perf_counter()-t)*1e3)
         for k in ("letterbox","infer","nms","locate"): rec[k].append(s.stage_ms[k])
         t=time.perf_counter(); p.detector.infer(blobs[i%8]); rec["bare"].append((time.perf_counter()-t)*1e3)
