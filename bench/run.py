@@ -27,6 +27,7 @@ from bench import floor, peers
 from bench.frames import render_frames, replay_capture, save_frames
 from bench.pipeline import STAGES, Run, build_stages, run_frames
 from bench.variants import read_manifest
+from edge_runtime.capture import split_side_by_side
 from edge_runtime.detector import Detector
 
 log = logging.getLogger("coldpick.bench")
@@ -178,7 +179,7 @@ def calibrated_loop(opts: BenchOptions) -> dict:
         bare.run(opts.peer_frames // ROUNDS + 1)
         for f in frames[:4]:  # right after an inference, as the loop would remap
             t = time.monotonic()
-            rectifier.rectify(f.side_by_side[:, :f.left.shape[1]], f.side_by_side[:, f.left.shape[1]:])
+            rectifier.rectify(*split_side_by_side(f.side_by_side))
             whole.append((time.monotonic() - t) * 1e3)
             bare.run(1)
 

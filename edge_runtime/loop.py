@@ -28,7 +28,7 @@ from typing import Any, Callable
 import numpy as np
 
 from edge_runtime.capture import Capture, FrameTimeout, SourceEnded, StereoFrame
-from edge_runtime.rectify import RectifiedPair, eye_image
+from edge_runtime.rectify import RectifiedPair
 from edge_runtime.config import Config
 from edge_runtime.errors import ColdpickError
 from edge_runtime.plan import (
@@ -63,16 +63,12 @@ class Seen:
     confidence: np.ndarray  # (M,) the match's: coarse until refined
     ok: np.ndarray  # (M,) bool
     stage_ms: dict[str, float]
-    left_rect: Any = None  # the left eye the boxes are in (an array or a rectify.LazyEye); left_image() for all of it
+    left_rect: Any = None  # the left eye the boxes are in: an array, or a rectify.LazyEye (rectify.eye_image: all of it)
     truncated: bool = False  # NMS hit max_nms or max_det on this frame
     refined: np.ndarray | None = None  # (M,) bool: the accurate (refined) face centre; None: all are
     reason: tuple[str, ...] = ()  # (M,) edge_runtime.locate.REASONS
     refine: Callable[[int], tuple[np.ndarray, float, bool]] | None = None
     refine_ms: float = 0.0  # time spent in refine calls (during the first move of the pick), wall ms
-
-    def left_image(self) -> np.ndarray | None:
-        """The whole left rectified image (a lazy eye's is remapped whole into a new array: rectify.eye_image)."""
-        return None if self.left_rect is None else eye_image(self.left_rect)
 
 
 class Perception:

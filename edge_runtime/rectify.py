@@ -51,10 +51,7 @@ class Rectifier:
 
     def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Raw (H, W, 3) pair -> rectified (H, W, 3) pair; refuses images of the wrong size."""
-        for eye, image in (("left", left), ("right", right)):
-            h, w = image.shape[:2]
-            if (w, h) != self.calibration.image_size:
-                self.calibration.check_image_size(w, h, what=f"{eye} camera images")
+        self._check_sizes(left, right)
         if self.identity:
             return left, right
         out = []
@@ -70,10 +67,7 @@ class Rectifier:
         detector's letterbox resizes the full image as before. fill: what the pixels not yet remapped hold
         (None: whatever the buffer had; the tests set one, so that a read that skipped `ensure` shows).
         """
-        for eye, image in (("left", left), ("right", right)):
-            h, w = image.shape[:2]
-            if (w, h) != self.calibration.image_size:
-                self.calibration.check_image_size(w, h, what=f"{eye} camera images")
+        self._check_sizes(left, right)
         if self.identity:
             return RectifiedPair(left, right)
         small = self.rectify_small(left, small_wh) if small_wh is not None else None
@@ -87,6 +81,12 @@ class Rectifier:
                                  shape=(h // 2, w // 2, right.shape[2]))
         return RectifiedPair(LazyEye(left, self._maps[0], self.interpolation, fill),
                              LazyEye(right, self._maps[1], self.interpolation, fill), small, right_half)
+
+    def _check_sizes(self, left: np.ndarray, right: np.ndarray) -> None:
+        for eye, image in (("left", left), ("right", right)):
+            h, w = image.shape[:2]
+            if (w, h) != self.calibration.image_size:
+                self.calibration.check_image_size(w, h, what=f"{eye} camera images")
 
     def rectify_small(self, left: np.ndarray, small_wh: tuple[int, int]) -> np.ndarray:
         """The left eye rectified straight at small_wh (W, H): raw resized to that size as the letterbox resizes
@@ -137,7 +137,7 @@ def _is_identity(K, D, R, P, tol: float = 1e-9) -> bool:
 class LazyEye:
     """One eye's full-resolution rectified image, remapped region by region as it is read.
 
-    `image` is the (H, W, 3) buffer; only what `ensure` (or `rows`, `full`) has been asked for holds the
+    `image` is the (H, W, 3) buffer; only what `ensure` (or `full`) has been asked for holds the
     rectified pixels, the rest is unset. A region inside one already done is not remapped again; regions
     that overlap are (the same pixels come out). `ensure` takes a lock; `whole` (the console's view, on its
     own thread) remaps into a new array and takes none, so it never holds up the loop.
@@ -184,10 +184,6 @@ class LazyEye:
                 self._done.append((r0, r1, c0, c1))
             self.remapped_px += (r1 - r0) * (c1 - c0)
         return self.image
-
-    def rows(self, r0: int, r1: int) -> np.ndarray:
-        """Whole rows [r0, r1) rectified; returns `image`."""
-        return self.ensure(r0, r1, 0, self.shape[1])
 
     def full(self) -> np.ndarray:
         """The whole eye rectified in `image`; returns `image`."""

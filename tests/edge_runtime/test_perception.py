@@ -10,7 +10,7 @@ from calib.sim_rig import sim_calibration, sim_rig
 from edge_runtime.capture import StereoFrame
 from edge_runtime.config import load_config
 from edge_runtime.model_files import shipped_model_path
-from edge_runtime.rectify import LazyEye
+from edge_runtime.rectify import LazyEye, eye_image
 from edge_runtime.run_cli import build_perception
 from sim.live import LiveStack
 
@@ -39,7 +39,7 @@ def test_lazy_rectification_finds_and_locates_what_the_full_remap_does(perceptio
     located = perception.locator.locate(full_l, full_r, want, refine=False)
     assert abs(int(seen.ok.sum()) - int(located.ok.sum())) <= 1
     # The console's view is the whole left eye, the same as the full remap's.
-    assert np.array_equal(seen.left_image(), full_l)
+    assert np.array_equal(eye_image(seen.left_rect), full_l)
 
 
 def test_the_console_draws_the_whole_left_eye_without_touching_the_loops_buffer(perception):

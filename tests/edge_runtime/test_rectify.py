@@ -90,7 +90,7 @@ def test_lazy_eye_remaps_only_the_regions_asked_for_and_exactly(distorted_scene)
     pair.right.ensure(120, 200, 350, 500)  # inside what is done: not remapped again
     pair.right.ensure(-50, 10, 1270, 1400)  # clipped to the image
     assert pair.right.remapped_px == 120 * 220 + 10 * 10
-    assert np.array_equal(pair.right.rows(400, 410)[400:410], full_right[400:410])
+    assert np.array_equal(pair.right.ensure(400, 410, 0, 1280)[400:410], full_right[400:410])
     assert np.array_equal(pair.left.full(), full_left) and pair.left.remapped_px == 720 * 1280
 
 
