@@ -155,8 +155,8 @@ def build_perception(config: Config) -> Perception:
     from edge_runtime.rectify import Rectifier
 
     model_path = Path(config.model.path) if config.model.path else default_model_path()
-    calib_path = Path(config.stereo.calibration) if config.stereo.calibration else default_calibration_path()
-    calibration = load_calibration(calib_path)
+    calibration = (load_calibration(Path(config.stereo.calibration)) if config.stereo.calibration
+                   else sim_rig_calibration(config.source.url) or load_calibration(default_calibration_path()))
     detector = Detector(model_path, threads=config.model.threads)
     detector.warmup()
     locator = loop_locator(config, calibration, detector.meta.boxes)
@@ -166,6 +166,21 @@ def build_perception(config: Config) -> Perception:
 
     (log.info if fastpath.kernels is not None else log.warning)("per-frame kernels: %s", fastpath.description)
     return Perception(Rectifier(calibration), detector, locator, config.model)
+
+
+def sim_rig_calibration(source_url: str) -> Any:
+    """With no calibration configured and a sim source naming another rig (`sim?rig=distorted`), that rig's
+    exact calibration; None otherwise (the shipped file is the default rig's; an unknown rig is the source's
+    error to report)."""
+    from calib.sim_rig import RIGS, sim_calibration, sim_rig
+    from edge_runtime.capture import parse_source_url
+
+    kind, _target, params = parse_source_url(source_url)
+    rig = params.get("rig", "zed2i")
+    if kind != "sim" or rig == "zed2i" or rig not in RIGS:
+        return None
+    log.info("stereo: no calibration configured; using the exact calibration of the sim rig %r", rig)
+    return sim_calibration(sim_rig(rig))
 
 
 def default_calibration_path() -> Path:

@@ -55,3 +55,10 @@ def test_the_console_draws_the_whole_left_eye_without_touching_the_loops_buffer(
     want = annotate(Snapshot(seq=1, t_capture=0.0, frame_bgr=full_l, dets=seen.dets, xyz_world_m=seen.xyz_world_m), 960)
     assert got.shape == (540, 960, 3) and np.array_equal(got, want)
     assert lazy.remapped_px == before[0] and np.array_equal(lazy.image, before[1])
+
+
+def test_a_sim_source_naming_the_distorted_rig_takes_its_calibration_when_none_is_configured():
+    cfg = load_config(None, {"model.path": str(shipped_model_path()), "source.url": "sim?rig=distorted&seed=3"})
+    assert not build_perception(cfg).rectifier.identity
+    cfg = load_config(None, {"model.path": str(shipped_model_path()), "source.url": "sim?seed=3"})
+    assert build_perception(cfg).rectifier.identity
