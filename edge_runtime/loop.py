@@ -102,13 +102,10 @@ class Perception:
         """detect -> locate on an already rectified pair (the bench rectifies in its own span or thread)."""
         m = self.model_cfg
         left_rect, right_rect = pair.left, pair.right
-        if pair.left_small is not None:
-            dets, timing = self.detector.detect(pair.left_small, conf_thres=m.conf_threshold,
-                                                iou_thres=m.iou_threshold, max_det=m.max_det,
-                                                source_hw=left_rect.shape[:2])
-        else:
-            dets, timing = self.detector.detect(left_rect, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
-                                                max_det=m.max_det)
+        # With lazy eyes the detector takes the left eye already at its scale; its boxes come back in full size.
+        image, source_hw = (left_rect, None) if pair.left_small is None else (pair.left_small, left_rect.shape[:2])
+        dets, timing = self.detector.detect(image, conf_thres=m.conf_threshold, iou_thres=m.iou_threshold,
+                                            max_det=m.max_det, source_hw=source_hw)
         for name in ("letterbox", "infer", "nms"):
             stage_ms[name] = float(_timing(timing, name))
         t = time.monotonic()
