@@ -19,11 +19,19 @@ from edge_runtime.errors import require
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
+# --disable-dev-shm-usage: shared memory in the temp dir, not /dev/shm (a container's is often 64 MB, and the
+# page crashes when it runs out). Debian's launcher adds it when /dev/shm has < 3.8 GB free; passing it always
+# keeps the browser the same whatever the launcher decides.
 FLAGS = (
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic",
+    "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
     "--disable-extensions", "--window-size=1500,1050",
 )
+LOG_TAIL_LINES = 25
+
+
+class BrowserDied(RuntimeError):
+    """The browser (or its page) went away under the driver: a crash of Chromium, not a wrong page."""
 
 
 def chromium_missing() -> str | None:
@@ -41,6 +49,7 @@ class HeadlessConsole:
         self.url = url
         self.timeout_s = timeout_s
         self._profile = tempfile.mkdtemp(prefix="coldpick-chromium-")
+        self._log = f"{self._profile}/chromedriver.log"  # chromedriver's log, with Chromium's own stderr
         self.driver = None
 
     def __enter__(self) -> "HeadlessConsole":
@@ -51,7 +60,8 @@ class HeadlessConsole:
         opts.binary_location = CHROMIUM
         for flag in (*FLAGS, f"--user-data-dir={self._profile}"):
             opts.add_argument(flag)
-        self.driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+        service = Service(CHROMEDRIVER, log_output=self._log, service_args=["--enable-chrome-logs"])
+        self.driver = webdriver.Chrome(service=service, options=opts)
         self.driver.set_page_load_timeout(self.timeout_s)
         self.driver.get(self.url)
         return self
@@ -69,9 +79,26 @@ class HeadlessConsole:
 
         return self.wait(lambda: self.driver.find_element(By.ID, element_id), f"#{element_id}")
 
+    def log_tail(self, lines: int = LOG_TAIL_LINES) -> str:
+        """The last warnings and errors in chromedriver's log (Chromium's stderr included), for a crash report.
+
+        The log's routine INFO lines (every command and reply) are left out; when there is nothing else,
+        its last lines as they are."""
+        try:
+            with open(self._log, errors="replace") as f:
+                text = f.readlines()
+        except OSError as exc:
+            return f"(no chromedriver log: {exc})"
+        notable = [ln for ln in text if "dbus" not in ln  # no session bus in a container: noise
+                   and any(k in ln for k in ("SEVERE", "WARNING", "ERROR", "FATAL", "Killed"))]
+        return "".join((notable or text)[-lines:])
+
     def wait(self, condition: Callable[[], Any], what: str, timeout_s: float | None = None) -> Any:
-        """Poll condition until it returns something truthy; raise TimeoutError naming `what`."""
-        from selenium.common.exceptions import WebDriverException
+        """Poll condition until it returns something truthy; raise TimeoutError naming `what`.
+
+        A browser that died (the driver's session is gone) raises BrowserDied at once, with the tail of
+        chromedriver's log: waiting for an element of a page that no longer exists only hides the crash."""
+        from selenium.common.exceptions import InvalidSessionIdException, WebDriverException
 
         deadline = time.monotonic() + (timeout_s or self.timeout_s)
         last_error: Exception | None = None
@@ -80,7 +107,13 @@ class HeadlessConsole:
                 value = condition()
                 if value:
                     return value
+            except InvalidSessionIdException as exc:
+                raise BrowserDied(f"browser: Chromium went away while waiting for {what} ({exc.msg}); "
+                                  f"chromedriver's log says:\n{self.log_tail()}") from None
             except WebDriverException as exc:  # not there yet: keep polling until the deadline
+                if "crashed" in (exc.msg or ""):  # "session deleted because of page crash ... tab crashed"
+                    raise BrowserDied(f"browser: the page crashed while waiting for {what} ({exc.msg}); "
+                                      f"chromedriver's log says:\n{self.log_tail()}") from None
                 last_error = exc
             time.sleep(0.05)
         raise TimeoutError(f"browser: waited {timeout_s or self.timeout_s:.0f} s for {what}"

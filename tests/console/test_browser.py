@@ -3,6 +3,9 @@
 Log in; see a frame and its detections; switch to manual and jog (the emulator's axes move by the step);
 e-stop (latched on the emulator, further motion refused) then reset. Skipped only when Debian's
 chromium/chromedriver are absent. COLDPICK_CONSOLE_SCREENSHOT=docs/console.png saves the page.
+
+Rerun once, with a fresh loop and browser, only when Chromium itself died under the driver (BrowserDied, with
+chromedriver's log in the report); a wrong page, a missed frame or a refused command fails at once.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ def _detection_rows(page) -> list[list[str]]:
     )
 
 
+@pytest.mark.flaky(reruns=1, only_rerun=["BrowserDied"])
 def test_operator_logs_in_watches_jogs_and_estops(real_loop_console, tmp_path):
     env = real_loop_console
     emulator = env.link.emulator
