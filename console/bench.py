@@ -151,6 +151,7 @@ def run_bench(config_path: str | None, *, model: str | None, rounds: int, frames
               commands: int, log: Any = print) -> dict[str, Any]:
     """Run the alternating blocks and the command timings; returns the report as a plain dict."""
     from console.session import console_session
+    from edge_runtime.errors import ColdpickError
 
     with console_session(config_path, model=model) as session:
         config, loop, page, url = session.config, session.loop, session.page, session.url
@@ -194,6 +195,9 @@ def run_bench(config_path: str | None, *, model: str | None, rounds: int, frames
                 video = _stop_viewer(viewer)
             block = Block(arm, loop.report.e2e_ms[n0:], loop.report.stage_ms["infer"][n0:], frame_t, publish_ms,
                           cpu1 - cpu0, w1 - w0, video)
+            if len(block.e2e_ms) < frames:  # no figure from a short block: say why the loop stopped
+                raise ColdpickError(f"console bench: block {i + 1} ({arm}) got {len(block.e2e_ms)} of {frames} "
+                                    f"frames: the loop stopped ({loop.report.stop_reason})")
             blocks.append(block)
             log(f"  block {i + 1:2d} {arm:7s}: e2e p50 {percentile(block.e2e_ms, 50)} ms, "
                 f"infer p50 {percentile(block.infer_ms, 50)} ms, {block.fps:.2f} fps"

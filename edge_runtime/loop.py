@@ -397,8 +397,13 @@ class EdgeLoop:
         self._publish(frame, seen, choice.target, age_ms)
         self._tick(first_frame=True)
         record = None
-        if choice.target is None or not self._auto_on():  # again: publishing took ms
-            c.empty_frames += choice.target is None
+        if not self._auto_on():  # again: publishing took ms
+            # Manual mode or the system off: the operator's frames, not "nothing to pick". Counted as empty,
+            # a bounded run (the console bench's blocks, `run --picks` taken over) would end after
+            # planner.empty_frames_to_stop of them.
+            pass
+        elif choice.target is None:
+            c.empty_frames += 1
         else:
             record = self._pick(choice.target, seen, tool, age_ms, frame.truth)
         self._score(seen, frame.truth)

@@ -128,6 +128,25 @@ def test_empty_frames_stop_the_run_only_when_they_come_in_a_row(make_loop):
     assert report.counters.frames == 6 and report.counters.empty_frames == 0  # the last frame picked
 
 
+def test_frames_in_manual_mode_do_not_count_as_nothing_to_pick(make_loop):
+    # The operator has taken over (the console's mode switch, the real OperatorControl): a bounded run goes on
+    # perceiving every frame and picks nothing. Those frames are not "nothing to pick": counted so, the run
+    # would end after planner.empty_frames_to_stop of them (the console bench's blocks did, with 0 frames).
+    from console.bridge import ConsoleBridge
+    from console.operator import OperatorControl
+
+    loop, _scene, emulator = make_loop(**{"planner.empty_frames_to_stop": 2})
+    control = OperatorControl(loop.link, move=loop.picker.move, standoff_m=loop.config.planner.standoff_m)
+    loop.attach_console(ConsoleBridge(urgent=control.urgent), control)
+    control.mode = "manual"
+    report = loop.run(frames=6)
+    assert report.counters.frames == 6 and report.stop_reason == "6 frames done", report.stop_reason
+    assert report.counters.empty_frames == 0 and report.counters.picks_ok + report.counters.picks_failed == 0
+    assert not emulator.log_entries("grip")
+    control.mode = "auto"  # handed back: the same loop picks again
+    assert loop.run(picks=1).counters.picks_ok == 1
+
+
 @pytest.mark.slow  # beyond issue 7's acceptance list; run with -m slow
 def test_a_noisy_line_retransmits_but_never_runs_a_command_twice(make_loop):
     # 0.5% of bytes dropped or flipped each way: frames are lost and retransmitted, picks still succeed.
