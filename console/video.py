@@ -43,14 +43,15 @@ class EncodedFrame:
 
 def annotate(snapshot: Snapshot, width_px: int) -> np.ndarray:
     """A downscaled copy of the frame with every detection drawn and numbered; (h, width_px, 3) uint8."""
-    frame = eye_image(snapshot.frame_bgr)  # a lazy eye: remapped whole here, on the encoder's thread
+    frame = snapshot.frame_bgr  # an array, or a lazy eye (a real calibration), rectified here at the size shown
     h, w = frame.shape[:2]
     scale = min(1.0, width_px / w)
     if scale < 1.0:
-        # LINEAR, not AREA: at a 0.75 scale it looks the same and costs about half (4 vs 8 ms here).
-        img = cv2.resize(frame, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_LINEAR)
+        # LINEAR, not AREA: at a 0.75 scale it looks the same and costs about half (4 vs 8 ms here). A lazy eye
+        # is remapped straight at this size from its raw image, not whole and then resized.
+        img = eye_image(frame, (round(w * scale), round(h * scale)))
     else:
-        img = frame.copy()
+        img = eye_image(frame).copy()
     dets = snapshot.dets if snapshot.dets is not None else np.zeros((0, 6), np.float32)
     xyz = snapshot.xyz_world_m
     target_det = (snapshot.target or {}).get("det")

@@ -42,7 +42,7 @@ class Rectifier:
         self.identity = _is_identity(cal.K1, cal.D1, cal.rect.R1, cal.rect.P1) and _is_identity(
             cal.K2, cal.D2, cal.rect.R2, cal.rect.P2)
         self._maps = None
-        self._small_maps: dict[tuple[int, tuple[int, int]], tuple[np.ndarray, np.ndarray]] = {}
+        self._small_maps: dict[tuple[int, tuple[int, int], bool], tuple[np.ndarray, np.ndarray]] = {}
         if not self.identity:
             self._maps = [
                 cv2.initUndistortRectifyMap(K, D, R, P, cal.image_size, cv2.CV_16SC2)
@@ -79,8 +79,10 @@ class Rectifier:
             right_half = LazyEye(lambda: cv2.resize(right, (w // 2, h // 2), interpolation=cv2.INTER_LINEAR),
                                  self._maps_at((w // 2, h // 2), 1), self.interpolation, fill,
                                  shape=(h // 2, w // 2, right.shape[2]))
-        return RectifiedPair(LazyEye(left, self._maps[0], self.interpolation, fill),
-                             LazyEye(right, self._maps[1], self.interpolation, fill), small, right_half)
+        return RectifiedPair(LazyEye(left, self._maps[0], self.interpolation, fill,
+                                     view_maps=lambda wh: self._maps_at(wh, 0, from_full=True)),
+                             LazyEye(right, self._maps[1], self.interpolation, fill,
+                                     view_maps=lambda wh: self._maps_at(wh, 1, from_full=True)), small, right_half)
 
     def _check_sizes(self, left: np.ndarray, right: np.ndarray) -> None:
         for eye, image in (("left", left), ("right", right)):
@@ -100,14 +102,15 @@ class Rectifier:
         maps = self._maps_at(small_wh, 0)
         return cv2.remap(raw_small, maps[0], maps[1], self.interpolation, borderMode=cv2.BORDER_CONSTANT)
 
-    def _maps_at(self, small_wh: tuple[int, int], eye: int) -> tuple[np.ndarray, np.ndarray]:
-        """One eye's maps (0 left, 1 right) from its raw image downscaled to small_wh to its rectified image at
-        small_wh; made once per size.
+    def _maps_at(self, small_wh: tuple[int, int], eye: int, from_full: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """One eye's maps (0 left, 1 right) to its rectified image at small_wh, from its raw image downscaled
+        to small_wh (from_full: from the full-resolution raw image itself); made once per size.
 
         Pixel centres: a full-resolution x is (x + 0.5) * s - 0.5 at scale s, so K and P are scaled by s and
-        shifted by (s - 1) / 2; the distortion is in normalized coordinates and does not change.
+        shifted by (s - 1) / 2 (only P from_full: the source is then the full-size image); the distortion is in
+        normalized coordinates and does not change.
         """
-        key = (eye, small_wh)
+        key = (eye, small_wh, from_full)
         if key not in self._small_maps:
             cal = self.calibration
             w, h = cal.image_size
@@ -115,7 +118,8 @@ class Rectifier:
             S = np.array([[sx, 0.0, (sx - 1) / 2], [0.0, sy, (sy - 1) / 2], [0.0, 0.0, 1.0]])
             K, D, R, P = (cal.K1, cal.D1, cal.rect.R1, cal.rect.P1) if eye == 0 else (cal.K2, cal.D2, cal.rect.R2,
                                                                                     cal.rect.P2)
-            self._small_maps[key] = cv2.initUndistortRectifyMap(S @ K, D, R, S @ P[:, :3], small_wh, cv2.CV_16SC2)
+            self._small_maps[key] = cv2.initUndistortRectifyMap(K if from_full else S @ K, D, R, S @ P[:, :3],
+                                                                small_wh, cv2.CV_16SC2)
         return self._small_maps[key]
 
     def raw_to_rect_px(self, xy_raw_px: np.ndarray, eye: str = "left") -> np.ndarray:
@@ -144,8 +148,11 @@ class LazyEye:
     """
 
     def __init__(self, raw: Any, maps: tuple[np.ndarray, np.ndarray], interpolation: int = cv2.INTER_LINEAR,
-                 fill: int | None = None, shape: tuple[int, ...] | None = None):
+                 fill: int | None = None, shape: tuple[int, ...] | None = None,
+                 view_maps: Any = None):
         self.raw = raw  # the raw image, or a callable making it on first use (then `shape` is the image's)
+        # (W, H) -> maps from `raw` to the rectified image at that size (Rectifier._maps_at, from_full), for view()
+        self._view_maps = view_maps
         self._m1, self._m2 = maps
         self.interpolation = interpolation
         shape = raw.shape if shape is None else tuple(shape)
@@ -198,6 +205,19 @@ class LazyEye:
             raw = self._source()
         return cv2.remap(raw, self._m1, self._m2, self.interpolation, borderMode=cv2.BORDER_CONSTANT)
 
+    def view(self, size_wh: tuple[int, int]) -> np.ndarray:
+        """The whole eye rectified at size_wh (W, H), in a new array, without the lock or touching `image`: the
+        console's picture. Remapped straight from the raw image at that size (one bilinear pass, as the
+        INTER_LINEAR resize of the rectified eye is, for a fraction of the whole remap); once the eye is
+        rectified whole, or without view maps, that resize of it."""
+        size_wh = (int(size_wh[0]), int(size_wh[1]))
+        if self._rows_done.all() or self._view_maps is None:
+            return cv2.resize(self.whole(), size_wh, interpolation=cv2.INTER_LINEAR)
+        m1, m2 = self._view_maps(size_wh)
+        with self._lock:
+            raw = self._source()
+        return cv2.remap(raw, m1, m2, self.interpolation, borderMode=cv2.BORDER_CONSTANT)
+
     def _source(self) -> np.ndarray:
         """The raw image (made on first use when given as a callable; under the lock)."""
         if callable(self.raw):
@@ -221,6 +241,11 @@ class RectifiedPair:
         return None if self.right_half is None else (self.left_small, self.right_half)
 
 
-def eye_image(eye: np.ndarray | LazyEye) -> np.ndarray:
-    """The whole rectified image of an eye (a LazyEye's, remapped into a new array: LazyEye.whole)."""
-    return eye.whole() if isinstance(eye, LazyEye) else eye
+def eye_image(eye: np.ndarray | LazyEye, size_wh: tuple[int, int] | None = None) -> np.ndarray:
+    """The whole rectified image of an eye (a LazyEye's, remapped into a new array: LazyEye.whole); at size_wh
+    (W, H), its INTER_LINEAR resize (a LazyEye's straight from its raw image: LazyEye.view)."""
+    if size_wh is None or (int(size_wh[0]), int(size_wh[1])) == (eye.shape[1], eye.shape[0]):
+        return eye.whole() if isinstance(eye, LazyEye) else eye
+    if isinstance(eye, LazyEye):
+        return eye.view(size_wh)
+    return cv2.resize(eye, (int(size_wh[0]), int(size_wh[1])), interpolation=cv2.INTER_LINEAR)

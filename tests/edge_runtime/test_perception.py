@@ -42,7 +42,7 @@ def test_lazy_rectification_finds_and_locates_what_the_full_remap_does(perceptio
     assert np.array_equal(eye_image(seen.left_rect), full_l)
 
 
-def test_the_console_draws_the_whole_left_eye_without_touching_the_loops_buffer(perception):
+def test_the_console_draws_the_left_eye_without_touching_the_loops_buffer(perception):
     from console.bridge import Snapshot
     from console.video import annotate
 
@@ -53,7 +53,12 @@ def test_the_console_draws_the_whole_left_eye_without_touching_the_loops_buffer(
     full_l, _r = perception.rectifier.rectify(left, right)
     got = annotate(Snapshot(seq=1, t_capture=0.0, frame_bgr=lazy, dets=seen.dets, xyz_world_m=seen.xyz_world_m), 960)
     want = annotate(Snapshot(seq=1, t_capture=0.0, frame_bgr=full_l, dets=seen.dets, xyz_world_m=seen.xyz_world_m), 960)
-    assert got.shape == (540, 960, 3) and np.array_equal(got, want)
+    # The lazy eye is remapped straight at the size shown (LazyEye.view): one interpolation instead of two,
+    # so the picture differs by about a grey level; the boxes and labels are drawn in the same places.
+    assert got.shape == (540, 960, 3)
+    diff = np.abs(got.astype(np.int16) - want.astype(np.int16))
+    far = (diff.max(axis=2) > 40).mean()  # a box drawn a few px off makes its outline differ: ~2 % of the picture
+    assert diff.mean() < 1.1 and far < 0.002, (diff.mean(), far)
     assert lazy.remapped_px == before[0] and np.array_equal(lazy.image, before[1])
 
 

@@ -143,3 +143,25 @@ def test_the_half_size_right_eye_is_made_only_when_read(distorted_scene):
     want = cv2.remap(cv2.resize(right, (640, 360), interpolation=cv2.INTER_LINEAR),
                      *rectifier._maps_at((640, 360), 1), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
     assert np.array_equal(pair.right_half.full(), want)
+
+
+def test_the_consoles_view_is_the_rectified_eye_at_its_size_without_the_whole_remap(distorted_scene):
+    """eye_image(eye, size) of a lazy eye (the console's picture) is remapped straight from the raw image at
+    that size: the INTER_LINEAR resize of the whole rectified eye, up to interpolating once instead of twice;
+    nothing of the loop's buffer is written or marked."""
+    from edge_runtime.rectify import eye_image
+
+    rectifier, left, right, (full_left, _r) = distorted_scene
+    pair = rectifier.rectify_lazy(left, right, small_wh=(640, 360), fill=0)
+    view = eye_image(pair.left, (960, 540))
+    assert view.shape == (540, 960, 3) and view.dtype == np.uint8
+    ref = cv2.resize(full_left, (960, 540), interpolation=cv2.INTER_LINEAR).astype(np.float64)
+    diff = np.abs(view.astype(np.float64) - ref)[8:-8, 8:-8]
+    # 0.99 here; maps without the pixel-centre shift (0.125 px at 0.75) give 1.20, half a pixel off 1.96.
+    assert diff.mean() < 1.1
+    assert pair.left.remapped_px == 0 and not pair.left.image.any()
+    # Once the loop has the eye whole, the view is the plain resize of it; an array is resized as it is.
+    pair.left.full()
+    assert np.array_equal(eye_image(pair.left, (960, 540)), ref.astype(np.uint8))
+    assert np.array_equal(eye_image(full_left, (960, 540)), ref.astype(np.uint8))
+    assert eye_image(full_left, (1280, 720)) is full_left
