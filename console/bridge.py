@@ -53,7 +53,7 @@ class Snapshot:
     seq: int
     t_capture: float  # time.monotonic() s when the camera delivered the frame
     # (H, W, 3) uint8 left rectified eye, annotated by the console; or a rectify.LazyEye (a real calibration:
-    # the loop rectified only what it read), which the console remaps whole on its own thread when it encodes
+    # the loop rectified only what it read), which the console remaps at the size it shows, on its own thread
     frame_bgr: Any = None
     jpeg: bytes | None = None  # an already annotated JPEG, used as is instead of frame_bgr
     dets: np.ndarray | None = None  # (M, 6) xyxy_px, conf, cls in left rectified pixels

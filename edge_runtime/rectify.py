@@ -143,8 +143,8 @@ class LazyEye:
 
     `image` is the (H, W, 3) buffer; only what `ensure` (or `full`) has been asked for holds the
     rectified pixels, the rest is unset. A region inside one already done is not remapped again; regions
-    that overlap are (the same pixels come out). `ensure` takes a lock; `whole` (the console's view, on its
-    own thread) remaps into a new array and takes none, so it never holds up the loop.
+    that overlap are (the same pixels come out). `ensure` takes a lock; `whole` and `view` (the console's
+    picture, on its own thread) remap into a new array and take none, so they never hold up the loop.
     """
 
     def __init__(self, raw: Any, maps: tuple[np.ndarray, np.ndarray], interpolation: int = cv2.INTER_LINEAR,
