@@ -81,3 +81,19 @@ def test_the_viewer_process_receives_frames_with_their_delay(console_env):
     assert stats["frames"] >= 3 and stats["errors"] == 0 and stats["states"] >= 2
     assert stats["delays_ms"] and all(0 <= d < 5000 for d in stats["delays_ms"])
     assert console_env.audit()[-1]["action"] == "login"
+
+
+@pytest.mark.skipif(__import__("console.headless", fromlist=["x"]).chromium_missing() is not None,
+                    reason="needs Debian's chromium and chromedriver")
+@pytest.mark.flaky(reruns=1, only_rerun=["BrowserDied"])
+def test_the_whole_bench_runs_every_block_to_its_frames():
+    """`coldpick console bench` end to end on the embedded defaults, one round of blocks longer than
+    planner.empty_frames_to_stop (25): every block gets its frames (manual-mode frames once ended them)."""
+    from console.bench import run_bench
+
+    lines: list[str] = []
+    r = run_bench(None, model=None, rounds=1, frames=30, commands=1, log=lines.append)
+    assert all(r["arms"][arm]["frames"] == 30 for arm in ARMS), r["arms"]
+    assert r["arms"]["remote"]["video_frames"] > 0 and r["arms"]["browser"]["video_frames"] > 0
+    assert all(c["ok"] == 1 for c in r["commands"].values()), r["commands"]
+    assert sum(line.startswith("  block") for line in lines) == len(ARMS)
