@@ -97,6 +97,10 @@ class Backend:
         """The next stereo pair."""
         raise NotImplementedError
 
+    def eye_size(self) -> tuple[int, int] | None:
+        """(W, H) of each eye once open, when the source knows it before its first frame; None otherwise."""
+        return None
+
     def close(self) -> None:
         """Release the device or file; safe to call twice."""
 
@@ -146,6 +150,10 @@ class UvcBackend(Backend):
             cap.release()
             raise SourceError(f"camera {self.device} gives {got[0]}x{got[1]}, asked for {self.width}x{self.height}")
         self._cap = cap
+
+    def eye_size(self) -> tuple[int, int]:
+        """Half the side-by-side frame's width (open checked the camera gives the size asked for)."""
+        return self.width // 2, self.height
 
     def read(self) -> tuple[np.ndarray, np.ndarray, float, Any]:
         """Block for the next frame from the driver and split it."""
@@ -300,6 +308,10 @@ class SimBackend(Backend):
     def open(self) -> None:
         """Refuse while the injected dropout lasts."""
         self._check_plugged()
+
+    def eye_size(self) -> tuple[int, int]:
+        """The rig's image size."""
+        return self.stack.rig.image_size
 
     def read(self) -> tuple[np.ndarray, np.ndarray, float, Any]:
         """Render the stack as it is now."""

@@ -99,6 +99,7 @@ def build_loop(config: Config, stack: ExitStack, stop: threading.Event, notifier
     capture = open_capture(config.source.url, config.source)  # first: a bad URL fails before the model loads
     stack.callback(capture.close)
     perception = build_perception(config)
+    check_camera_size(config, capture, perception.rectifier.calibration)  # before the link: nothing has moved
     link = open_link(config.link.url, **_link_options(config))
     stack.callback(link.close)
     loop = EdgeLoop(config, capture, link, perception, stop=stop, notifier=notifier)
@@ -166,6 +167,24 @@ def build_perception(config: Config) -> Perception:
 
     (log.info if fastpath.kernels is not None else log.warning)("per-frame kernels: %s", fastpath.description)
     return Perception(Rectifier(calibration), detector, locator, config.model)
+
+
+def check_camera_size(config: Config, capture: Any, calibration: Any) -> None:
+    """Refuse a calibration made for another image size than the camera's, before homing moves anything.
+
+    Where the source knows its size only from its first frame (dir:, video:), the rectify stage refuses that
+    frame instead (after homing)."""
+    from calib.errors import CalibrationError
+
+    size = capture.backend.eye_size()
+    if size is None:
+        return
+    try:
+        calibration.check_image_size(*size, what=f"{config.source.url} camera's images")
+    except CalibrationError as exc:
+        where = f"[stereo] calibration {config.stereo.calibration}" if config.stereo.calibration else \
+            "the default calibration"
+        raise CalibrationError(f"{where}: {exc}") from None
 
 
 def sim_rig_calibration(source_url: str) -> Any:

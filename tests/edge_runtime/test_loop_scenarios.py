@@ -128,6 +128,27 @@ def test_empty_frames_stop_the_run_only_when_they_come_in_a_row(make_loop):
     assert report.counters.frames == 6 and report.counters.empty_frames == 0  # the last frame picked
 
 
+def test_a_calibration_for_another_image_size_is_refused_before_the_link_opens(tmp_path):
+    # The camera's size is known once the source is open (sim: its rig; a UVC camera: the size it agreed to), so
+    # a calibration made at another resolution stops the run before the link opens and homing moves anything.
+    from calib.errors import CalibrationError
+
+    doc = json.loads((ROOT / "calib" / "default_sim_calib.json").read_text())
+    doc["image_size"]["width"] = 1000
+    bad = tmp_path / "calib_1000.json"
+    bad.write_text(json.dumps(doc))
+    with ExitStack() as stack, pytest.raises(CalibrationError) as err:
+        build_loop(config_for("sim", **{"stereo.calibration": str(bad)}), stack, threading.Event())
+    msg = str(err.value)
+    assert str(bad) in msg and "1000x720" in msg and "1280x720" in msg, msg
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(f'[stereo]\ncalibration = "{bad}"\n')
+    out = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "run", "--config", str(cfg), "--frames", "1"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert f"error: [stereo] calibration {bad}" in out.stderr and "homing" not in out.stderr, out.stderr
+
+
 def test_frames_in_manual_mode_do_not_count_as_nothing_to_pick(make_loop):
     # The operator has taken over (the console's mode switch, the real OperatorControl): a bounded run goes on
     # perceiving every frame and picks nothing. Those frames are not "nothing to pick": counted so, the run
