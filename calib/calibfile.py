@@ -33,6 +33,7 @@ import numpy as np
 
 from calib.errors import CalibrationError
 from calib.rectification import FULL_FRAME, Rectification, choose_alpha
+from edge_runtime.errors import read_text
 
 FORMAT = "coldpick-calibration"
 VERSION = 1
@@ -143,10 +144,7 @@ class Calibration:
 def load(path: str | Path, expect_image_size: tuple[int, int] | None = None) -> Calibration:
     """Read and validate a calibration file; refuse a wrong image size, a missing key, or an unknown version."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise CalibrationError(f"cannot read calibration file {path}: {exc.strerror or exc}") from None
+    text = read_text(path, "calibration file", CalibrationError)
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:

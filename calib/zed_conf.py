@@ -25,6 +25,7 @@ import numpy as np
 
 from calib.calibfile import Calibration
 from calib.errors import CalibrationError
+from edge_runtime.errors import read_text
 
 # ZED resolution names in the .conf -> per-eye image size (width, height).
 RESOLUTIONS = {"2K": (2208, 1242), "FHD": (1920, 1080), "HD": (1280, 720), "VGA": (672, 376)}
@@ -38,10 +39,7 @@ def read_zed_conf(path: str | Path, resolution: str = "HD") -> Calibration:
         raise CalibrationError(f"unknown ZED resolution {resolution!r}; expected one of {', '.join(RESOLUTIONS)}")
     parser = configparser.ConfigParser()
     parser.optionxform = str  # keys are case-sensitive in practice (Baseline, CV_HD)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise CalibrationError(f"cannot read ZED calibration {path}: {exc.strerror or exc}") from None
+    text = read_text(path, "ZED calibration", CalibrationError)
     try:
         parser.read_string(text, source=str(path))
     except configparser.Error as exc:

@@ -87,6 +87,14 @@ def main(argv: list[str] | None = None) -> int:
     except user_errors as exc:
         print(f"coldpick {args.command}: error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_code", 2)
+    except OSError as exc:
+        # A path the user gave that cannot be written or read (an --out under a regular file, a folder where a
+        # file goes, no permission): one line naming it, as the shell's tools do, not a traceback.
+        if exc.filename is None:
+            raise
+        names = f"{exc.filename}" + (f" -> {exc.filename2}" if exc.filename2 is not None else "")
+        print(f"coldpick {args.command}: error: {names}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         logging.getLogger("coldpick").warning("interrupted")
         return 130

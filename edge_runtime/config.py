@@ -21,7 +21,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from edge_runtime.errors import ConfigError
+from edge_runtime.errors import ConfigError, read_text
 
 DEFAULT_CONFIG_NAME = "default.toml"
 
@@ -196,10 +196,7 @@ def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None
     origin = ["<embedded default.toml>"]
     if path is not None:
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise ConfigError(f"config {path}: cannot read: {exc.strerror or exc}") from None
+        text = read_text(path, "config", ConfigError)
         user = _parse(text, str(path))
         _merge(raw, user, str(path), base_dir=path.resolve().parent)
         origin.append(str(path))

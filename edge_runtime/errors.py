@@ -1,5 +1,7 @@
 """The user-facing exception base: the CLI prints these as one line and exits 2."""
 
+from pathlib import Path
+
 
 class ColdpickError(Exception):
     """A problem with the user's input or environment, worded so that it names what is wrong."""
@@ -38,3 +40,14 @@ class ConfigError(ColdpickError):
     """The config file (or a command-line override of it) is invalid: the message names the section and key."""
 
     exit_code = EX_CONFIG
+
+
+def read_text(path: str | Path, what: str, error: type[ColdpickError] = ColdpickError) -> str:
+    """The text of a file the user named; `error` naming `what` and the path when it cannot be read or is not
+    text (a PNG given as a config: "not a text file", not a UnicodeDecodeError from deep inside)."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"cannot read {what} {path}: not a text file (byte {exc.start} is not UTF-8)") from None
+    except OSError as exc:
+        raise error(f"cannot read {what} {path}: {exc.strerror or exc}") from None

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from train.errors import DataError
+from edge_runtime.errors import read_text
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 # Coordinates a hair outside 0..1 come from float rounding in other tools; beyond this they are errors.
@@ -64,7 +65,7 @@ def load_data_yaml(path: str | Path) -> DataSpec:
     if not yaml_path.is_file():
         raise DataError(f"data file {yaml_path} does not exist (give a YOLO data.yaml, or `sim`)")
     try:
-        doc = yaml.safe_load(yaml_path.read_text())
+        doc = yaml.safe_load(read_text(yaml_path, "data file", DataError))
     except yaml.YAMLError as exc:
         raise DataError(f"{yaml_path}: not valid YAML: {exc}") from None
     if not isinstance(doc, dict):
