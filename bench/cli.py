@@ -51,10 +51,28 @@ def parse_size(text: str) -> tuple[int, int]:
     try:
         if "x" in text:
             h, w = text.lower().split("x")
-            return int(h), int(w)
-        return int(text), int(text)
+            h, w = int(h), int(w)
+        else:
+            h = w = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected N or HxW (e.g. 416 or 384x640), got {text!r}") from None
+    if h < 32 or w < 32 or h % 32 or w % 32:  # the model's largest stride: its feature maps must tile the input
+        raise argparse.ArgumentTypeError(f"{text}: each side must be a multiple of 32 (the model's stride), >= 32")
+    return h, w
+
+
+PRECISIONS = ("fp32", "int8")
+
+
+def _check_lists(args: argparse.Namespace) -> None:
+    """Refuse an unknown variant, scale or precision up front (not a silently empty table, or a ValueError)."""
+    from models.variants import SCALES, VARIANTS
+
+    for flag, given, known in (("--variants", args.variants, VARIANTS), ("--scales", args.scales, SCALES),
+                               ("--precision", args.precision, PRECISIONS)):
+        unknown = [v for v in given if v.split("@")[0] not in known]  # ghost@dw3: a variant with an option
+        if unknown or not given:
+            raise BenchError(f"{flag}: {', '.join(unknown) or 'nothing given'} is not one of {', '.join(known)}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -100,12 +118,21 @@ def main(args: argparse.Namespace) -> int:
     if args.render is not None:
         if not args.render.is_file():
             raise BenchError(f"--render {args.render}: no such file")
-        result = json.loads(args.render.read_text())
+        try:
+            result = json.loads(args.render.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise BenchError(f"--render {args.render}: not a bench.json (not JSON: {exc})") from None
+        if not isinstance(result, dict) or not {"headline", "loop"} <= result.keys():
+            raise BenchError(f"--render {args.render}: not a bench.json written by `coldpick bench --report` "
+                             "(no 'headline' and 'loop')")
         for path in write_report(result, args.render.parent, args.markdown):
             print(f"wrote {path}")
         return 0
-    if args.threads < 1 or args.frames < 1 or args.variant_runs < 1:
-        raise BenchError("--threads, --frames and --variant-runs must be >= 1")
+    if not 1 <= args.threads <= 64:  # [model] threads' range
+        raise BenchError(f"--threads {args.threads}: expected 1..64")
+    if args.frames < 1 or args.variant_runs < 1:
+        raise BenchError("--frames and --variant-runs must be >= 1")
+    _check_lists(args)
     if args.build_variants:
         _build(args)
     opts = _options(args)

@@ -209,3 +209,25 @@ def test_the_emulator_runs_as_its_own_process_and_stops_with_the_stages(cache):
     assert proc.wait(timeout=5) is not None and stages.emulator is None
     with pytest.raises(BenchError, match="emulator must be 'process' or 'thread'"):
         build_stages(cache / "base-n-128x128-fp32.onnx", threads=1, emulator="fork")
+
+
+def test_parse_size_refuses_a_side_the_models_stride_does_not_tile():
+    with pytest.raises(Exception, match="multiple of 32"):
+        parse_size("100")
+    with pytest.raises(Exception, match="multiple of 32"):
+        parse_size("384x600")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--variants", "bogus", "--no-first-command"], "--variants: bogus is not one of base, ca, ghost"),
+    (["--scales", "x"], "--scales: x is not one of n, s"),
+    (["--precision", "fp16"], "--precision: fp16 is not one of fp32, int8"),
+    (["--threads", "99"], "--threads 99: expected 1..64"),
+    (["--render", "pyproject.toml"], "not a bench.json (not JSON"),
+    (["--render", "calib/default_sim_calib.json"], "not a bench.json written by `coldpick bench --report`"),
+])
+def test_bad_bench_options_are_one_line_before_anything_is_measured(argv, message):
+    out = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "bench", *argv], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert message in out.stderr and "bench: peers" not in out.stderr, out.stderr
