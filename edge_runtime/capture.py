@@ -23,6 +23,7 @@ on-demand read that is slow (the sim re-rendering the stack after a pick) is cou
 
 from __future__ import annotations
 
+import inspect
 import logging
 import threading
 import time
@@ -292,12 +293,21 @@ class SimBackend(Backend):
                 options["rig"] = sim_rig(str(options["rig"]))
             except CalibrationError as exc:
                 raise SourceError(f"sim: {exc}") from None
+        known = [k for k in inspect.signature(LiveStack).parameters if k not in ("seed", "config")]
+        unknown = [k for k in options if k not in known]
+        if unknown:
+            raise SourceError(f"sim: unknown option {', '.join(unknown)} in the URL; known: "
+                              f"{', '.join(['seed', *known, *SIM_TEST_OPTIONS])}")
         try:
             self.stack = LiveStack(seed=seed, **options)
-        except TypeError as exc:
-            raise SourceError(f"sim: bad option in the URL: {exc}") from None
-        self.dropout_after = int(params.get("dropout_after", 0))
-        self.dropout_s = float(params.get("dropout_s", 0.0))
+        except (TypeError, ValueError) as exc:
+            given = ", ".join(f"{k}={params[k]}" for k in options)
+            raise SourceError(f"sim: bad option in the URL ({given}): {exc}") from None
+        try:
+            self.dropout_after = int(params.get("dropout_after", 0))
+            self.dropout_s = float(params.get("dropout_s", 0.0))
+        except ValueError:
+            raise SourceError("sim: dropout_after and dropout_s must be numbers") from None
         self._reads = 0
         self._unplugged_until = 0.0
 
@@ -324,8 +334,11 @@ class SimBackend(Backend):
         return left, right, time.monotonic(), truth
 
 
+SIM_TEST_OPTIONS = ("dropout_after", "dropout_s")  # the virtual camera unplugged once, for tests
+
+
 def _sim_options(params: dict[str, str]) -> dict[str, Any]:
-    return {k: _number(v) for k, v in params.items() if k not in ("seed", "dropout_after", "dropout_s")}
+    return {k: _number(v) for k, v in params.items() if k not in ("seed", *SIM_TEST_OPTIONS)}
 
 
 def _number(text: str) -> Any:
@@ -349,22 +362,26 @@ def parse_source_url(url: str) -> tuple[str, str, dict[str, str]]:
 def make_backend(url: str, cfg: SourceConfig) -> Backend:
     """The backend for a source URL, with the config's size/fps/seed unless the URL says otherwise."""
     kind, target, params = parse_source_url(url)
-    try:
-        if kind == "sim":
-            return SimBackend(int(params.get("seed", cfg.seed)), params)
-        if kind in ("zed", "v4l2"):
-            if not target:
-                raise SourceError(f"{url}: name the device, e.g. {kind}:/dev/video0")
-            width = int(params.get("width", cfg.width))
-            height = int(params.get("height", cfg.height))
-            return UvcBackend(target, width, height, float(params.get("fps", cfg.fps)), zed=kind == "zed")
-        if kind == "video":
-            realtime = params.get("realtime", "1") not in ("0", "false", "no")
-            return VideoBackend(target, realtime, loop=_flag(params, "loop", cfg.loop))
-        if kind == "dir":
-            return DirBackend(target, loop=_flag(params, "loop", cfg.loop))
-    except ValueError as exc:
-        raise SourceError(f"source {url!r}: bad option: {exc}") from None
+
+    def number(key: str, default: Any, kind_: type = int) -> Any:
+        try:
+            return kind_(params.get(key, default))
+        except ValueError:
+            raise SourceError(f"source {url!r}: {key}={params[key]!r} is not {'an integer' if kind_ is int else 'a number'}"
+                              ) from None
+
+    if kind == "sim":
+        return SimBackend(number("seed", cfg.seed), params)
+    if kind in ("zed", "v4l2"):
+        if not target:
+            raise SourceError(f"{url}: name the device, e.g. {kind}:/dev/video0")
+        return UvcBackend(target, number("width", cfg.width), number("height", cfg.height),
+                          number("fps", cfg.fps, float), zed=kind == "zed")
+    if kind == "video":
+        realtime = params.get("realtime", "1") not in ("0", "false", "no")
+        return VideoBackend(target, realtime, loop=_flag(params, "loop", cfg.loop))
+    if kind == "dir":
+        return DirBackend(target, loop=_flag(params, "loop", cfg.loop))
     raise SourceError(f"unknown source {url!r}; use sim, zed:/dev/videoN, v4l2:/dev/videoN, video:FILE or dir:DIR")
 
 

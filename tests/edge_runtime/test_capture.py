@@ -71,6 +71,15 @@ def test_bad_urls_and_modes_are_refused_with_a_clear_error():
         open_capture("zed:/dev/video97", cfg)
     with pytest.raises(SourceError, match="no such file"):
         open_capture("video:/nonexistent/stack.mp4", cfg)
+    # A URL option is named with what is wrong with it, not a Python error about a constructor.
+    with pytest.raises(SourceError, match=r"seed='abc' is not an integer"):
+        make_backend("sim?seed=abc", cfg)
+    with pytest.raises(SourceError, match=r"fps='x' is not a number"):
+        make_backend("zed:/dev/video0?fps=x", cfg)
+    with pytest.raises(SourceError, match=r"unknown option bogus in the URL; known: seed, conditions, width"):
+        make_backend("sim?bogus=1", cfg)
+    with pytest.raises(SourceError, match=r"bad option in the URL \(width=abc\)"):
+        make_backend("sim?width=abc", cfg)
 
 
 def test_live_source_hands_over_the_newest_frame_and_counts_the_superseded(tmp_path):
