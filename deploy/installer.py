@@ -211,16 +211,10 @@ def check_wheel_python(target: str) -> None:
                           f"version {ours}, or pass --wheel built for the box")
 
 
-def build_wheel(src: Path, out_dir: Path) -> Path:
-    """Build the coldpick wheel from a clean copy of the packaged files of `src` (the checkout stays untouched).
-
-    setup.py comes along: it builds the compiled per-frame kernels (edge_runtime/_fastpath.c) into the wheel,
-    for this interpreter and machine, as `pip install -e .` does in a checkout.
-    """
-    check_build_tools()
+def copy_packaged_files(src: Path, stage: Path) -> None:
+    """Copy what the wheel is built from (pyproject's packages, setup.py, README) from `src` to a new `stage`."""
     project = tomllib.loads((src / "pyproject.toml").read_text())
     includes = project["tool"]["setuptools"]["packages"]["find"]["include"]
-    stage = out_dir / "src"
     stage.mkdir()
     for name in ["pyproject.toml", "setup.py", "README.md", "LICENSE"]:
         if (src / name).is_file():
@@ -230,12 +224,38 @@ def build_wheel(src: Path, out_dir: Path) -> Path:
         top = pattern.rstrip("*").rstrip(".")
         if (src / top / "__init__.py").is_file():
             shutil.copytree(src / top, stage / top, ignore=skip)
+
+
+def build_wheel(src: Path, out_dir: Path) -> Path:
+    """Build the coldpick wheel from a clean copy of the packaged files of `src` (the checkout stays untouched).
+
+    setup.py comes along: it builds the compiled per-frame kernels (edge_runtime/_fastpath.c) into the wheel,
+    for this interpreter and machine, as `pip install -e .` does in a checkout.
+    """
+    check_build_tools()
+    stage = out_dir / "src"
+    copy_packaged_files(src, stage)
     _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--disable-pip-version-check", "--no-deps",
-          "--no-build-isolation", "--wheel-dir", str(out_dir), str(stage)], "build the coldpick wheel")
+          "--no-build-isolation", "--wheel-dir", str(out_dir), str(stage)], "build the coldpick wheel",
+         env=reproducible_build_env(stage))
     wheels = sorted(out_dir.glob("coldpick-*.whl"))
     if len(wheels) != 1:
         raise DeployError(f"building the coldpick wheel in {out_dir} gave {len(wheels)} wheels, expected 1")
     return wheels[0]
+
+
+def reproducible_build_env(stage: Path) -> dict[str, str]:
+    """The environment for building the wheel in `stage` so that an unchanged checkout builds the same bytes.
+
+    Python's CFLAGS carry -g, so the kernels' debug info would name the staging folder, a fresh temp folder
+    each time: every build would differ, and every install rebuild the venv and push the real previous one
+    out of venv.prev. -ffile-prefix-map writes that folder as "." instead (as Debian's reproducible builds
+    do); the compiler's own CFLAGS, if any, are kept. SOURCE_DATE_EPOCH fixes the zip's timestamps too.
+    """
+    env = dict(os.environ)
+    env["CFLAGS"] = " ".join(filter(None, [env.get("CFLAGS", ""), f"-ffile-prefix-map={stage}=."]))
+    env.setdefault("SOURCE_DATE_EPOCH", "315532800")  # 1980-01-01, the earliest a zip can hold
+    return env
 
 
 def wheel_digest(wheel: Path) -> str:
@@ -257,9 +277,9 @@ def default_python() -> str:
     return getattr(sys, "_base_executable", sys.executable)
 
 
-def _run(argv: list[str], what: str) -> str:
+def _run(argv: list[str], what: str, env: dict[str, str] | None = None) -> str:
     try:
-        proc = subprocess.run(argv, capture_output=True, text=True)
+        proc = subprocess.run(argv, capture_output=True, text=True, env=env)
     except OSError as exc:
         raise DeployError(f"cannot {what}: {argv[0]}: {exc.strerror or exc}") from None
     if proc.returncode != 0:

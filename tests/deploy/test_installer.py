@@ -321,6 +321,39 @@ def test_upgrade_swaps_in_a_checked_venv_and_rollback_swaps_back(tmp_path, venv_
     assert list(root.iterdir()) == []
 
 
+def test_install_from_the_checkout_twice_does_nothing_and_keeps_venv_prev(tmp_path, venv_opts, monkeypatch):
+    """Each run builds the wheel afresh (the kernels too); an unchanged checkout must not rebuild the venv,
+    or venv.prev would end up holding a copy of the current one. ~15 s: two venv builds, two wheel builds."""
+    src = tmp_path / "checkout"
+    installer.copy_packaged_files(installer.source_checkout(), src)  # frozen: other writers edit the checkout
+    monkeypatch.setattr(installer, "source_checkout", lambda: src)
+    root = tmp_path / "box"
+    root.mkdir()
+    old = rewrite_wheel(venv_opts["wheel"], tmp_path / venv_opts["wheel"].name, "edge_runtime/__init__.py",
+                        lambda b: b + b"\n# the release before\n")
+    install(Options(root=root, **{**venv_opts, "wheel": old}), echo=quiet)
+    opts = Options(root=root, no_deps=True, python=sys.executable)  # no --wheel: built from the checkout
+    assert [a.verb for a in install(opts, echo=quiet)] == ["venv"]
+    assert built_from(root, installer.VENV_PREV) == installer.wheel_digest(old)
+    before = snapshot(root)
+    assert install(opts, echo=quiet) == []
+    assert snapshot(root) == before
+    assert built_from(root, installer.VENV_PREV) == installer.wheel_digest(old)
+
+
+def test_the_wheel_builds_to_the_same_bytes_from_an_unchanged_checkout(tmp_path):
+    src = tmp_path / "checkout"
+    installer.copy_packaged_files(installer.source_checkout(), src)
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    a, b = installer.build_wheel(src, tmp_path / "a"), installer.build_wheel(src, tmp_path / "b")
+    assert installer.wheel_digest(a) == installer.wheel_digest(b)
+    assert a.read_bytes() == b.read_bytes()  # the zip's timestamps too (SOURCE_DATE_EPOCH)
+    assert str(tmp_path).encode() not in a.read_bytes()  # no build folder in the kernels' debug info
+    (src / "edge_runtime/_fastpath.c").write_text((src / "edge_runtime/_fastpath.c").read_text() + "\n/* v2 */\n")
+    (tmp_path / "c").mkdir()
+    assert installer.wheel_digest(installer.build_wheel(src, tmp_path / "c")) != installer.wheel_digest(a)
+
+
 def test_a_failed_upgrade_leaves_the_installed_venv_alone(tmp_path, venv_root, venv_opts):
     root = tmp_path / "box"
     shutil.copytree(venv_root / "opt", root / "opt", symlinks=True)
