@@ -74,6 +74,8 @@ def build_options(args: argparse.Namespace) -> EmulatorOptions:
         raise ProtocolError(f"--time-scale {args.time_scale}: expected a factor > 0")
     if args.reply_delay_ms < 0:
         raise ProtocolError(f"--reply-delay-ms {args.reply_delay_ms}: expected >= 0")
+    if not 0.0 <= args.noise <= 1.0:
+        raise ProtocolError(f"--noise {args.noise}: expected a per-byte fault rate in 0..1")
     config = McuConfig()
     if args.envelope:
         config = McuConfig(axes=parse_envelope(args.envelope, config))

@@ -747,14 +747,20 @@ def _emu_options(base: EmulatorOptions | None, query: dict[str, list[str]]) -> E
         if "seed" in query:
             changes["seed"] = int(query["seed"][0])
         if "noise" in query:
-            rate = float(query["noise"][0]) / 2
-            changes["rx_faults"] = changes["tx_faults"] = LineFaults(drop_rate=rate, flip_rate=rate)
+            noise = float(query["noise"][0])
+            if not 0.0 <= noise <= 1.0:
+                raise LinkError(f"emu URL option noise={query['noise'][0]}: expected a per-byte fault rate in 0..1")
+            changes["rx_faults"] = changes["tx_faults"] = LineFaults(drop_rate=noise / 2, flip_rate=noise / 2)
     except ValueError as exc:
         raise LinkError(f"bad emu URL option: {exc}; expected time_scale=<float>, seed=<int>, noise=<rate>") from None
     unknown = set(query) - {"time_scale", "seed", "noise"}
     if unknown:
         raise LinkError(f"unknown emu URL option(s) {sorted(unknown)}; known: time_scale, seed, noise")
     return replace(base or EmulatorOptions(), **changes)
+
+
+# pyserial's serial_for_url handlers (serial/urlhandler/protocol_*.py)
+PYSERIAL_SCHEMES = ("socket", "rfc2217", "loop", "spy", "alt", "hwgrep", "cp2110")
 
 
 def open_link(url: str, *, emulator_options: EmulatorOptions | None = None, handshake: bool = True,
@@ -776,6 +782,9 @@ def open_link(url: str, *, emulator_options: EmulatorOptions | None = None, hand
             raise LinkError(f"{url!r}: baud must be an integer, got {query['baud'][0]!r}") from None
         if not port_url:
             raise LinkError(f"{url!r}: no device path; expected serial:///dev/ttyACM0?baud=921600")
+    elif split.scheme and split.scheme not in PYSERIAL_SCHEMES and len(split.scheme) > 1:  # (C: is a path)
+        raise LinkError(f"unknown link URL {url!r}; use emu, serial:///dev/ttyACM0?baud=921600, a device path, or "
+                        f"a pyserial URL ({', '.join(s + '://' for s in PYSERIAL_SCHEMES)})")
     try:
         port = serial.serial_for_url(port_url, baudrate=baudrate, timeout=READ_TIMEOUT_S, write_timeout=1.0)
     except (serial.SerialException, ValueError) as exc:

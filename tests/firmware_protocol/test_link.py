@@ -304,6 +304,10 @@ def test_open_by_tty_path_and_bad_urls(no_leaks):
         open_link("/dev/does-not-exist")
     with pytest.raises(LinkError, match="unknown emu URL option"):
         open_link("emu?speed=3")
+    with pytest.raises(LinkError, match=r"noise=2: expected a per-byte fault rate in 0\.\.1"):
+        open_link("emu?noise=2")  # every byte lost: it would end in a HELLO timeout, not in what is wrong
+    with pytest.raises(LinkError, match=r"unknown link URL 'nope:'; use emu, serial://"):
+        open_link("nope:")
 
 
 def test_noisy_line_200_commands_none_twice_none_lost(no_leaks, caplog):
