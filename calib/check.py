@@ -19,6 +19,9 @@ from calib.calibfile import Calibration
 GOOD_RMS_PX = 0.5
 GOOD_EPIPOLAR_PX = 0.5
 GOOD_SCALE_ERROR = 0.005
+# The extrinsic fit's reprojection: corners found to a few tenths of a pixel fit their stated world positions to
+# well under 1 px. Tens of px mean a --view's X,Y,Z (or --board-rot-deg) is not where the board was.
+GOOD_EXTRINSIC_RMS_PX = 1.0
 
 
 @dataclass
@@ -59,6 +62,9 @@ def summarize(cal: Calibration) -> CheckReport:
                      f"({view[0]:+.3f}, {view[1]:+.3f}, {view[2]:+.3f})   ({origin})")
     if "extrinsic_rms_px" in q:
         rep.lines.append(f"extrinsic RMS    {q['extrinsic_rms_px']:.3f} px over {q.get('extrinsic_views', '?')} view(s)")
+        if q["extrinsic_rms_px"] > GOOD_EXTRINSIC_RMS_PX:
+            rep.problems.append(f"extrinsic RMS {q['extrinsic_rms_px']:.3f} px exceeds {GOOD_EXTRINSIC_RMS_PX} px: "
+                                "the board positions given do not match the images")
     if q.get("exact"):
         rep.lines.append("errors           none: the synthetic rig's exact parameters, not a measurement")
     if "rms_px" in q and not q.get("exact"):

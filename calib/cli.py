@@ -37,6 +37,7 @@ import numpy as np
 
 from calib.board import KINDS, BoardSpec
 from calib.calibfile import DEFAULT_SIM_CALIB, load
+from calib.check import GOOD_EXTRINSIC_RMS_PX
 from calib.errors import CalibrationError
 from calib.sim_rig import RIGS
 
@@ -182,6 +183,11 @@ def _cmd_extrinsic(args) -> int:
             image = image[:, : cal.image_size[0]]  # side-by-side: the left eye is the left half
         views.append((image_path, image, board_pose_world(origin_world_m, rot)))
     result = solve_extrinsic(cal, views, _spec(args))
+    if result.rms_px > GOOD_EXTRINSIC_RMS_PX:
+        raise CalibrationError(
+            f"extrinsic fit: reprojection RMS {result.rms_px:.1f} px over {result.n_views} view(s) (limit "
+            f"{GOOD_EXTRINSIC_RMS_PX} px): the board is not where the --view positions (and --board-rot-deg) say; "
+            f"nothing written")
     extra = {"extrinsic_rms_px": result.rms_px, "extrinsic_views": result.n_views,
              "extrinsic_source": f"solvePnP, {result.n_views} board view(s), RMS {result.rms_px:.3f} px"}
     out = cal.with_extrinsic(result.T_world_cam, extra)

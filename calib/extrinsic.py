@@ -67,7 +67,7 @@ def solve_extrinsic(cal: Calibration, views, spec: BoardSpec) -> ExtrinsicResult
         corners = detector.detect(left)
         if corners is None:
             raise CalibrationError(f"extrinsic view {name}: the board ({spec.describe()}) was not found in the "
-                                   "left image; check --board/--size/--square and that the whole board is visible")
+                                   "left image; check --board/--square/--kind and that the whole board is visible")
         pts_board = spec.object_points[corners.ids]
         T = np.asarray(T_world_board, np.float64)
         obj_world.append(pts_board @ T[:3, :3].T + T[:3, 3])

@@ -47,6 +47,16 @@ def test_board_images_to_calibration_to_extrinsic(tmp_path, capsys):
                  "--square", "0.06"]) == 0
     cam = load(out).T_world_cam[:3, 3]
     assert abs(cam[0] - 1.2) < 0.02 and abs(cam[1]) < 0.02 and abs(cam[2] - 1.0) < 0.02
+    # Two views whose stated board positions are not where the board was: refused, nothing written.
+    view2 = render_board_pair(StereoRig.zed2i(), Checkerboard(9, 6, 0.06), T_world_board=board_pose_world((1.3, 2.0, 0.9)))
+    cv2.imwrite(str(tmp_path / "board2.png"), view2.left)
+    before = out.read_bytes()
+    capsys.readouterr()
+    assert main(["calib", "extrinsic", "--calib", str(out), "--view", f"{tmp_path / 'board.png'}@0.9,1.5,1.2",
+                 "--view", f"{tmp_path / 'board2.png'}@1.3,2.0,0.9", "--square", "0.06"]) == 2
+    err = capsys.readouterr().err
+    assert "extrinsic fit: reprojection RMS" in err and "nothing written" in err, err
+    assert out.read_bytes() == before
 
 
 def test_import_zed(tmp_path, capsys):

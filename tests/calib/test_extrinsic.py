@@ -57,3 +57,13 @@ def test_wrong_image_size_names_the_view():
     small = np.zeros((360, 640, 3), np.uint8)
     with pytest.raises(CalibrationError, match=r"1280x720 images, but the extrinsic view tiny are 640x360"):
         solve_extrinsic(sim_calibration(RIG), [("tiny", small, np.eye(4))], SPEC)
+
+
+def test_check_calls_a_poor_extrinsic_fit_a_problem():
+    from calib.check import summarize
+
+    cal = sim_calibration(RIG)
+    good = cal.with_extrinsic(RIG.T_world_cam, {"extrinsic_rms_px": 0.2, "extrinsic_views": 3})
+    poor = cal.with_extrinsic(RIG.T_world_cam, {"extrinsic_rms_px": 38.5, "extrinsic_views": 2})
+    assert not [p for p in summarize(good).problems if "extrinsic" in p]
+    assert any("extrinsic RMS 38.500 px exceeds 1.0 px" in p for p in summarize(poor).problems)
