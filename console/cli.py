@@ -30,8 +30,9 @@ import os
 import sys
 from pathlib import Path
 
-from console.auth import user_line
-from console.errors import ConsoleError
+from console.auth import load_users, user_line
+from console.errors import ConsoleConfigError, ConsoleError
+from edge_runtime.errors import read_text
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,8 +85,12 @@ def _hash_password(args: argparse.Namespace) -> int:
     if args.password_stdin:
         password = sys.stdin.readline().rstrip("\r\n")
     else:
-        password = getpass.getpass(f"password for {args.user}: ")
-        if getpass.getpass("again: ") != password:
+        try:
+            password = getpass.getpass(f"password for {args.user}: ")
+            again = getpass.getpass("again: ")
+        except EOFError:
+            raise ConsoleError("no password read: no terminal to ask on; pipe it in with --password-stdin") from None
+        if again != password:
             raise ConsoleError("the two passwords differ; nothing written")
     if len(password) < 8:
         raise ConsoleError("password too short: use at least 8 characters")
@@ -95,8 +100,13 @@ def _hash_password(args: argparse.Namespace) -> int:
         return 0
     kept = []
     if args.file.exists():
-        kept = [ln for ln in args.file.read_text(encoding="utf-8").splitlines()
-                if ln.partition(":")[0].strip() != args.user]
+        text = read_text(args.file, "users file", ConsoleError)
+        if any(ln.strip() and not ln.strip().startswith("#") for ln in text.splitlines()):
+            try:
+                load_users(args.file)  # only ever add to a users file, never to a config or anything else
+            except ConsoleConfigError as exc:
+                raise ConsoleError(f"--file {args.file} is not a console users file ({exc}); nothing written") from None
+        kept = [ln for ln in text.splitlines() if ln.partition(":")[0].strip() != args.user]
     args.file.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.file.with_name(args.file.name + ".tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)

@@ -128,3 +128,23 @@ def test_hash_password_command_writes_a_private_users_file(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "console", "hash-password", "--user", "eve",
                            "--password-stdin"], input="short\n", capture_output=True, text=True)
     assert proc.returncode == 2 and "too short" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_hash_password_adds_only_to_a_users_file_and_needs_a_terminal_or_stdin(tmp_path):
+    config = tmp_path / "coldpick.toml"
+    config.write_text('[source]\nurl = "sim"\n')
+    proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "console", "hash-password", "--user", "dave",
+                           "--file", str(config), "--password-stdin"], input="long-enough-1\n", capture_output=True,
+                          text=True)
+    assert proc.returncode == 2 and "is not a console users file" in proc.stderr, proc.stderr
+    assert config.read_text() == '[source]\nurl = "sim"\n' and os.stat(config).st_mode & 0o777 != 0o600
+    comments = tmp_path / "users"
+    comments.write_text("# operators of cell 3\n")  # comments only: still a users file to start
+    proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "console", "hash-password", "--user", "dave",
+                           "--file", str(comments), "--password-stdin"], input="long-enough-1\n", capture_output=True,
+                          text=True)
+    assert proc.returncode == 0 and list(load_users(comments)) == ["dave"], proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "console", "hash-password", "--user", "erin"],
+                          stdin=subprocess.DEVNULL, capture_output=True, text=True)
+    assert proc.returncode == 2 and "pipe it in with --password-stdin" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
