@@ -7,7 +7,7 @@
   /etc/udev/rules.d/70-coldpick.rules /dev/coldpick-mcu and /dev/coldpick-cam (edit the VID/PID placeholders)
   /etc/sysusers.d/coldpick.conf, /etc/tmpfiles.d/coldpick.conf
 It only does what is missing or changed: a second run prints "nothing to do". A locally edited config
-is kept (the new template goes beside it as coldpick.toml.new). On a live root (/) it then creates
+or udev rule is kept (a newer version goes beside it as coldpick.toml.new, 70-coldpick.rules.new). On a live root (/) it then creates
 the user, reloads udev and systemd, and restarts a running service; on an image it creates the user in
 the image's /etc/passwd. An upgrade builds the new venv beside the old one and swaps it in only once it
 runs; the old one stays as /opt/coldpick/venv.prev. `rollback` swaps the two back (a second rollback

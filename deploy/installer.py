@@ -12,8 +12,9 @@ Everything it installs, relative to the root (`/` on a live box, an image's moun
     etc/tmpfiles.d/coldpick.conf               state and logs folders, 30-day cleanup of the logs folder
 
 Installing computes a plan of actions against what is already there and applies only those, so a second
-run with the same inputs is an empty plan. A config file with local edits is never overwritten: the new
-template goes beside it as `coldpick.toml.new`. Uninstall removes all of it, plus the state and logs folders
+run with the same inputs is an empty plan. The files the operator edits (the config and the udev rule) are
+never overwritten once edited: a changed version goes beside them as `coldpick.toml.new` and
+`70-coldpick.rules.new`. Uninstall removes all of it, plus the state and logs folders
 that systemd made for the unit, and the folders the first install had to create. The `coldpick` system
 user, once created, stays in /etc/passwd (as Debian packages leave theirs), so file ownership stays stable.
 """
@@ -63,6 +64,10 @@ SHIPPED = {
     "sysusers.conf": SYSUSERS,
     "tmpfiles.conf": TMPFILES,
 }
+# The files README tells the operator to edit (the USB ids, the config): once edited, an install never
+# overwrites them but writes its new version beside them (NEW_SUFFIX), which neither udev nor coldpick reads.
+OPERATOR_FILES = [UDEV_RULE, CONFIG]
+NEW_SUFFIX = ".new"
 
 # What the box's config changes from edge_runtime/default.toml: the real devices, and the site calibration.
 BOX_CONFIG = {
@@ -394,13 +399,15 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
         raise DeployError(f"--wheel {opts.wheel}: no such file")
     manifest = _read_manifest(root)
     actions: list[Action] = []
-    files: dict[str, tuple[bytes, int]] = {dst: (shipped_file(src), 0o644) for src, dst in SHIPPED.items()}
+    files: dict[str, tuple[bytes, int]] = {dst: (shipped_file(src), 0o644) for src, dst in SHIPPED.items()
+                                           if dst not in OPERATOR_FILES}
     if opts.venv and opts.wheel is None:
         check_wheel_python(opts.python or default_python())
     wheel = (opts.wheel or build_wheel(source_checkout(), workdir)) if opts.venv else opts.wheel
     template = config_template(runtime_default_toml(wheel)).encode()
+    kept = {UDEV_RULE: shipped_file("70-coldpick.rules"), CONFIG: template}
 
-    wanted_dirs = sorted({str(Path(rel).parent) for rel in [*files, CONFIG, MANIFEST]} | {PREFIX}
+    wanted_dirs = sorted({str(Path(rel).parent) for rel in [*files, *kept, MANIFEST]} | {PREFIX}
                          | ({str(Path(ENABLE_LINK).parent)} if opts.enable else set()))
     created = set(manifest.get("created_dirs", []))
     planned: set[str] = set()
@@ -420,23 +427,13 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
         if state != (data, mode):
             actions.append(_write_action(root, rel, data, mode, "new" if state is None else "changed"))
 
-    # The config: installed when absent, upgraded when untouched since, never overwritten when edited.
-    # The manifest keeps the sha256 of the template as last installed, which tells edits from upgrades.
-    current = _file_state(root, CONFIG)
-    installed_sha = manifest.get("files", {}).get(CONFIG)
-    config_sha = sha256(template)
-    if current is None:
-        actions.append(_write_action(root, CONFIG, template, 0o644, "new"))
-    elif current[0] != template:
-        if installed_sha == sha256(current[0]):
-            actions.append(_write_action(root, CONFIG, template, 0o644, "new template; the file had no local edits"))
-        else:
-            # Locally edited (or found without a manifest): keep it; offer a changed template beside it.
-            config_sha = installed_sha or config_sha
-            new = _file_state(root, CONFIG + ".new")
-            if config_sha != sha256(template) and (new is None or new[0] != template):
-                actions.append(_write_action(root, CONFIG + ".new", template, 0o644,
-                                             f"/{CONFIG} has local edits and is kept; merge this by hand"))
+    installed_shas: dict[str, str] = {}
+    offered_shas: dict[str, str] = {}
+    for rel, data in kept.items():
+        plan, installed_shas[rel], offered = _plan_operator_file(root, rel, data, manifest)
+        actions += plan
+        if offered:
+            offered_shas[rel] = offered
 
     link = root / ENABLE_LINK
     if opts.enable:
@@ -452,10 +449,12 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
 
     new_manifest = {
         "created_dirs": sorted(created),
-        "files": {**{rel: sha256(data) for rel, (data, _) in files.items()}, CONFIG: config_sha},
+        "files": {**{rel: sha256(data) for rel, (data, _) in files.items()}, **installed_shas},
         "enabled": opts.enable,
         "venv": opts.venv,
     }
+    if offered_shas:  # only then, so that a manifest from before this key compares equal
+        new_manifest["offered"] = offered_shas
     if manifest != new_manifest:
         text = (json.dumps(new_manifest, indent=1, sort_keys=True) + "\n").encode()
         actions.append(_write_action(root, MANIFEST, text, 0o644, "what uninstall removes"))
@@ -463,6 +462,34 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
     if actions and opts.hooks:
         actions += _hooks_after_install(root, touched={a.path for a in actions})
     return actions
+
+
+def _plan_operator_file(root: Path, rel: str, data: bytes, manifest: dict) -> tuple[list[Action], str, str | None]:
+    """(actions, sha256 installed in place, sha256 offered beside) for a file the operator may have edited.
+
+    Written when absent, upgraded when untouched since the last install, and never overwritten once edited:
+    the manifest's sha256 of what was last written tells an edit from an older version. A changed version
+    goes beside the edited file as <name>.new, once (the manifest's "offered" remembers it, so a .new the
+    operator has merged and removed does not come back).
+    """
+    want = sha256(data)
+    installed = manifest.get("files", {}).get(rel)
+    offered = manifest.get("offered", {}).get(rel)
+    current = _file_state(root, rel)
+    if current is None:
+        return [_write_action(root, rel, data, 0o644, "new")], want, None
+    if current[0] == data:
+        return [], want, None
+    if installed == sha256(current[0]):
+        return [_write_action(root, rel, data, 0o644, "new version; the file had no local edits")], want, None
+    # Edited since the last install (or found without a manifest): the operator's file stays.
+    if want == installed and want != offered:
+        return [], installed, None  # an edit alone is the operator's business
+    beside = _file_state(root, rel + NEW_SUFFIX)
+    if want == offered or (beside is not None and beside[0] == data):
+        return [], installed or want, want
+    note = f"/{rel} has local edits and is kept; merge this new version by hand, then remove it"
+    return [_write_action(root, rel + NEW_SUFFIX, data, 0o644, note)], installed or want, want
 
 
 def _plan_venv(opts: Options, wheel: Path) -> list[Action]:
@@ -510,7 +537,7 @@ def plan_uninstall(opts: Options) -> list[Action]:
     if root == Path("/") and opts.hooks and (root / UNIT).exists():
         actions.append(Action("run", "usr/bin/systemctl", "systemctl stop coldpick.service",
                               lambda: _run(["systemctl", "stop", "coldpick.service"], "stop coldpick")))
-    for rel in [ENABLE_LINK, UNIT, UDEV_RULE, SYSUSERS, TMPFILES]:
+    for rel in [ENABLE_LINK, UNIT, UDEV_RULE, UDEV_RULE + NEW_SUFFIX, SYSUSERS, TMPFILES]:
         path = root / rel
         if path.is_symlink() or path.exists():
             actions.append(Action("remove", rel, "", path.unlink))

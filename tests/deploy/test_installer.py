@@ -128,6 +128,61 @@ def test_untouched_config_follows_a_changed_template(wheel, tmp_path, monkeypatc
     assert install(opts, echo=quiet) == []
 
 
+def upgrade_shipped(monkeypatch, name: str, tail: bytes) -> None:
+    """Make the installer ship deploy/`name` with `tail` appended, as a newer release would."""
+    original = installer.shipped_file
+    monkeypatch.setattr(installer, "shipped_file", lambda n: original(n) + (tail if n == name else b""))
+
+
+def test_edited_udev_rule_is_kept_and_a_changed_rule_goes_beside_it(wheel, tmp_path, monkeypatch):
+    opts = Options(root=tmp_path, venv=False, wheel=wheel)
+    install(opts, echo=quiet)
+    rule, beside = tmp_path / installer.UDEV_RULE, tmp_path / (installer.UDEV_RULE + ".new")
+    edited = rule.read_text().replace('"0483"', '"1a86"')  # README step 1: the board's USB ids
+    rule.write_text(edited)
+    assert install(opts, echo=quiet) == []  # an edit alone is the operator's business
+    assert rule.read_text() == edited
+
+    upgrade_shipped(monkeypatch, "70-coldpick.rules", b"# v2\n")
+    lines: list[str] = []
+    plan = install(opts, echo=lines.append)
+    assert [(a.verb, a.path) for a in plan] == [("write", installer.UDEV_RULE + ".new"), ("write", MANIFEST)]
+    assert f"/{installer.UDEV_RULE} has local edits and is kept" in lines[0]
+    assert rule.read_text() == edited and beside.read_text().endswith("# v2\n")
+    assert install(opts, echo=quiet) == []
+    beside.unlink()  # merged by hand: it does not come back
+    assert install(opts, echo=quiet) == []
+
+    upgrade_shipped(monkeypatch, "70-coldpick.rules", b"# v3\n")
+    install(opts, echo=quiet)
+    assert rule.read_text() == edited and beside.read_text().endswith("# v3\n")
+    uninstall(opts, echo=quiet)
+    assert list(tmp_path.iterdir()) == []  # the .new beside the rule goes too
+
+
+def test_untouched_udev_rule_follows_a_changed_version(wheel, tmp_path, monkeypatch):
+    opts = Options(root=tmp_path, venv=False, wheel=wheel)
+    install(opts, echo=quiet)
+    upgrade_shipped(monkeypatch, "70-coldpick.rules", b"# v2\n")
+    plan = install(opts, echo=quiet)
+    assert [(a.verb, a.path, a.note) for a in plan][0] == (
+        "write", installer.UDEV_RULE, "new version; the file had no local edits")
+    assert (tmp_path / installer.UDEV_RULE).read_text().endswith("# v2\n")
+    assert not (tmp_path / (installer.UDEV_RULE + ".new")).exists()
+    assert install(opts, echo=quiet) == []
+
+
+def test_a_rule_found_without_a_manifest_is_kept(wheel, tmp_path):
+    rule = tmp_path / installer.UDEV_RULE
+    rule.parent.mkdir(parents=True)
+    rule.write_text('SUBSYSTEM=="tty", ATTRS{idVendor}=="1a86", SYMLINK+="coldpick-mcu"\n')  # set up by hand
+    opts = Options(root=tmp_path, venv=False, wheel=wheel)
+    install(opts, echo=quiet)
+    assert "1a86" in rule.read_text()
+    assert (tmp_path / (installer.UDEV_RULE + ".new")).read_bytes() == installer.shipped_file("70-coldpick.rules")
+    assert install(opts, echo=quiet) == []
+
+
 def test_config_template_is_the_runtime_default_with_the_box_devices():
     from edge_runtime.config import load_config
 
