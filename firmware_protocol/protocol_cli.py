@@ -40,6 +40,15 @@ def read_dump(path: Path) -> bytes:
         if len(digits) % 2:
             raise ProtocolError(f"{path}: hex dump has an odd number of digits ({len(digits)})")
         return bytes.fromhex(digits)
+    # Hex text with a typo, not a raw capture: printable text, no 0x00 (a raw dump has one after every frame),
+    # and nearly all of it hex digits. Read as raw bytes it would only say "incomplete frame".
+    significant = [c for c in text if c not in string.whitespace + ":,"]
+    if significant and b"\0" not in data and all(c.isprintable() for c in significant):
+        if sum(c in string.hexdigits for c in significant) >= 0.9 * len(significant):
+            i = next(i for i, c in enumerate(text) if c not in HEX_TEXT)
+            line = text.count("\n", 0, i) + 1
+            col = i - (text.rfind("\n", 0, i) + 1) + 1
+            raise ProtocolError(f"{path}:{line}:{col}: {text[i]!r} is not a hex digit (the rest reads as a hex dump)")
     return data
 
 

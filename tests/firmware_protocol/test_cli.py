@@ -15,7 +15,7 @@ from firmware_protocol.bench import codec_throughput, link_latency
 from firmware_protocol.emulator import EmulatorOptions
 from firmware_protocol.golden import VECTORS_PATH
 from firmware_protocol.link import open_link
-from firmware_protocol.protocol_cli import decode_dump
+from firmware_protocol.protocol_cli import decode_dump, read_dump
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -96,3 +96,13 @@ def test_bench_functions_report_sane_figures():
     lk = link_latency("emu", 50, EmulatorOptions(time_scale=10))
     # Sanity only (the figures themselves are the bench's report): a loaded box may stall a round trip.
     assert lk["failed"] == 0 and lk["first_try"] > 0 and 0 < lk["rtt_p50_ms"] <= lk["rtt_p99_ms"] < 1000
+
+
+def test_a_hex_dump_with_a_typo_names_the_character_rather_than_reading_it_as_raw(tmp_path, capsys):
+    bad = tmp_path / "ack.hex"
+    bad.write_text("09 01 03 81 04 33\n6b 4b be 0g\n")
+    assert coldpick(["protocol", "decode", str(bad)]) == 2
+    assert f"{bad}:2:11: 'g' is not a hex digit" in capsys.readouterr().err
+    raw = tmp_path / "raw.bin"  # a raw capture still reads as raw, whatever bytes it holds
+    raw.write_bytes(codec.pack("HOME", 2) + b"ab")
+    assert read_dump(raw) == raw.read_bytes()
