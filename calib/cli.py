@@ -40,6 +40,7 @@ from calib.calibfile import DEFAULT_SIM_CALIB, load
 from calib.check import GOOD_EXTRINSIC_RMS_PX
 from calib.errors import CalibrationError
 from calib.sim_rig import RIGS
+from edge_runtime.argtypes import SEED_MAX, float_in, int_in
 
 log = logging.getLogger("coldpick.calib")
 
@@ -95,8 +96,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                               "coldpick-all-n-384x640.onnx --methods box\n"
                               "  coldpick calib locate-bench --rig distorted --calib calib.json --json r.json --plot r.png",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenes", type=int, default=40, help="scenes to render (default 40)")
-    p.add_argument("--seed", type=int, default=1000, help="first scene seed (default 1000)")
+    p.add_argument("--scenes", type=int_in(1), default=40, help="scenes to render (default 40)")
+    p.add_argument("--seed", type=int_in(0, SEED_MAX), default=1000, help="first scene seed (default 1000)")
     p.add_argument("--distance", default="1.0,2.5", metavar="NEAR,FAR", help="stack distance range, m")
     p.add_argument("--conditions", default="cold", help="sim conditions preset: ideal, clear, cold, harsh")
     p.add_argument("--methods", default="box,sgbm",
@@ -107,7 +108,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="", help="ONNX model for --boxes model")
     p.add_argument("--rig", default="zed2i", choices=RIGS, help="sim rig that renders the scenes")
     p.add_argument("--calib", default="", help="calibration file to locate with (default: the rig's exact one)")
-    p.add_argument("--min-confidence", type=float, default=None,
+    p.add_argument("--min-confidence", type=float_in(0.0, 1.0), default=None,
                    help="count matches below this confidence as not located (default: [planner] min_confidence)")
     p.add_argument("--json", metavar="FILE", help="write the full report (every sample) as JSON")
     p.add_argument("--plot", metavar="FILE", help="write error-vs-distance scatter plots (PNG; needs matplotlib)")
@@ -116,7 +117,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", default="zed2i", choices=RIGS, help="sim rig (distorted: lens distortion, toe-in)")
     p.add_argument("--out", required=True, help="folder to write left/ and right/ into")
     p.add_argument("--count", type=int, default=18)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int_in(0, SEED_MAX), default=1)
     p.add_argument("--noise", type=float, default=3.0, help="sensor noise sigma, grey levels")
     p.add_argument("--square", type=float, default=0.06, help="square size, m (9x6 inner corners)")
 

@@ -32,6 +32,7 @@ from pathlib import Path
 
 from console.auth import load_users, user_line
 from console.errors import ConsoleConfigError, ConsoleError
+from edge_runtime.argtypes import int_in
 from edge_runtime.errors import read_text
 
 
@@ -61,8 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sh.add_argument("--out", type=Path, required=True, metavar="PNG", help="where to write the picture")
     sh.add_argument("--config", metavar="FILE", help="TOML config overriding the embedded defaults")
     sh.add_argument("--model", metavar="ONNX", help="the model to run (default: [model] path, else the shipped one)")
-    sh.add_argument("--picks", type=int, default=2, help="automatic pick attempts before taking over (default 2)")
-    sh.add_argument("--seed", type=int, help="the synthetic scene (default: [source] seed)")
+    sh.add_argument("--picks", type=int_in(0), default=2, help="automatic pick attempts before taking over (default 2)")
+    sh.add_argument("--seed", type=int_in(0, 2**31 - 1), help="the synthetic scene (default: [source] seed)")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from edge_runtime.argtypes import SEED_MAX, int_in
 from sim.errors import SimError
 
 log = logging.getLogger("coldpick.sim")
@@ -60,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder (new, empty, or an earlier sim dataset)")
     p.add_argument("--train", type=int, required=True, metavar="N", help="number of training images")
     p.add_argument("--val", type=int, required=True, metavar="M", help="number of validation images")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
+    p.add_argument("--seed", type=int_in(0, SEED_MAX), default=0, help="dataset seed (default 0)")
     p.add_argument("--width", type=int, default=1280, help="image width, 16:9 (default 1280 = the ZED 2i's HD)")
     p.add_argument("--format", choices=("jpg", "png"), default="jpg", help="image format (default jpg, quality 92)")
     p.add_argument("--boxes", choices=("front", "carton"), default="front",
@@ -75,14 +76,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        epilog="examples:\n  coldpick sim preview --out docs/sim_preview.png\n"
                               "  coldpick sim preview --out /tmp/sheet.png --seed 100 --tiles 6   # other scenes")
     p.add_argument("--out", required=True, type=Path, help="PNG to write, e.g. docs/sim_preview.png")
-    p.add_argument("--seed", type=int, default=0, help="first scene seed (default 0)")
+    p.add_argument("--seed", type=int_in(0, SEED_MAX), default=0, help="first scene seed (default 0)")
     p.add_argument("--tiles", type=int, default=9, help="annotated frames below the stereo row (default 9)")
     p.set_defaults(_run=_preview)
 
     p = sub.add_parser("render", help="render one scene: left/right PNG, depth (.npy, metres) and truth JSON",
                        description=RENDER_DOC, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, type=Path, help="folder to write into")
-    p.add_argument("--seed", type=int, default=0, help="scene seed")
+    p.add_argument("--seed", type=int_in(0, SEED_MAX), default=0, help="scene seed")
     p.add_argument("--conditions", default="random",
                    help="ideal, clear, cold, harsh, or random (sampled from the seed; default)")
     p.set_defaults(_run=_render)
@@ -91,7 +92,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        description=BENCH_DOC, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--frames", type=int, default=60, help="live frames to time (default 60)")
     p.add_argument("--scenes", type=int, default=5, help="fresh scenes to time (default 5)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int_in(0, SEED_MAX), default=0)
     p.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     p.set_defaults(_run=_bench)
 

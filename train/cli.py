@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from edge_runtime.argtypes import SEED_MAX, float_in, int_in
 from edge_runtime.errors import require
 from models.variants import SCALES, VARIANTS
 
@@ -31,10 +32,10 @@ from models.variants import SCALES, VARIANTS
 def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     """The options that shape DATA=sim (shared with `coldpick eval`)."""
     g = parser.add_argument_group("synthetic data (DATA=sim)")
-    g.add_argument("--sim-train", type=int, default=2000, metavar="N", help="training images (default 2000)")
-    g.add_argument("--sim-val", type=int, default=200, metavar="N", help="validation images (default 200)")
-    g.add_argument("--sim-seed", type=int, default=0, metavar="S", help="scene seed of the training set")
-    g.add_argument("--sim-val-seed", type=int, default=1000, metavar="S",
+    g.add_argument("--sim-train", type=int_in(1), default=2000, metavar="N", help="training images (default 2000)")
+    g.add_argument("--sim-val", type=int_in(1), default=200, metavar="N", help="validation images (default 200)")
+    g.add_argument("--sim-seed", type=int_in(0, SEED_MAX), default=0, metavar="S", help="scene seed of the training set")
+    g.add_argument("--sim-val-seed", type=int_in(0, SEED_MAX), default=1000, metavar="S",
                    help="scene seed of the held-out validation set (default 1000)")
     g.add_argument("--cache-dir", default="cache", metavar="DIR", help="where rendered datasets are kept (cache/)")
 
@@ -52,14 +53,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nbs", type=int, default=64, help="nominal batch for gradient accumulation (default 64)")
     parser.add_argument("--out", default="runs/train", help="run folder (default runs/train)")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N (default auto)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int_in(0, SEED_MAX), default=0)
     parser.add_argument("--workers", type=int, default=0, help="data loader processes (default 0: in-process)")
     parser.add_argument("--optimizer", choices=("sgd", "adamw"), default="sgd")
     parser.add_argument("--lr0", type=float, help="initial learning rate (default 0.01 for sgd, 0.002 for adamw)")
     parser.add_argument("--warmup-epochs", type=float, default=3.0)
     parser.add_argument("--ema-tau", type=float, default=2000.0, help="EMA warm-up in optimiser steps (default 2000; a small tau makes the EMA lag a short run)")
     parser.add_argument("--close-mosaic", type=int, default=0, metavar="N", help="no mosaic in the last N epochs")
-    parser.add_argument("--mosaic", type=float, default=1.0, metavar="P", help="mosaic probability (default 1)")
+    parser.add_argument("--mosaic", type=float_in(0.0, 1.0), default=1.0, metavar="P", help="mosaic probability (default 1)")
     parser.add_argument("--val-every", type=int, default=1, metavar="N", help="validate every N epochs")
     parser.add_argument("--no-cache", action="store_true", help="read images from disk each time, not from RAM")
     parser.add_argument("--weights", metavar="PT", help="start from these weights (fine-tune) instead of from scratch")

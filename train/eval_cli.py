@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from edge_runtime.argtypes import int_in
 from train.cli import add_sim_arguments
 
 
@@ -39,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conf", type=float, default=0.25, help="operating confidence threshold (default 0.25)")
     parser.add_argument("--threads", type=int, default=2, help="inference threads (default 2, the edge box)")
     parser.add_argument("--device", default="cpu", help="for .pt models: cpu, auto, cuda (default cpu)")
-    parser.add_argument("--max-images", type=int, metavar="N", help="only the first N images")
+    parser.add_argument("--max-images", type=int_in(1), metavar="N", help="only the first N images")
     parser.add_argument("--out", default="runs/eval", help="folder for the PR-curve PNG (default runs/eval)")
     parser.add_argument("--no-ignore", action="store_true",
                         help="score ignore-flagged sim cartons (truth/) as plain background, as a dataset without "

@@ -48,3 +48,14 @@ def test_a_binary_file_where_text_goes_is_named_as_not_text(argv, what):
     out = coldpick(*argv)
     assert out.returncode in (2, 78) and "Traceback" not in out.stderr, out.stderr
     assert f"cannot read {what} {PNG}: not a text file" in out.stderr, out.stderr
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["sim", "render", "--seed", "-5", "--out", "x"], "argument --seed: expected an integer in 0..4294967295, got -5"),
+    (["train", "--data", "sim", "--mosaic", "2"], "argument --mosaic: expected a number in 0..1, got 2"),
+    (["eval", "--data", "sim", "--max-images", "0"], "argument --max-images: expected an integer >= 1, got 0"),
+    (["calib", "locate-bench", "--min-confidence", "nan"], "argument --min-confidence: expected a number in 0..1"),
+])
+def test_a_number_out_of_its_range_is_refused_by_the_parser_naming_the_flag(argv, message):
+    out = coldpick(*argv)
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
