@@ -31,6 +31,7 @@ import logging
 import sys
 from pathlib import Path
 
+from edge_runtime.argtypes import int_in
 from edge_runtime.errors import ColdpickError, require
 
 log = logging.getLogger("coldpick.bench")
@@ -100,7 +101,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shapes", type=parse_size, nargs="+", default=[(384, 640), (640, 640), (416, 416),
                                                                           (256, 416)],
                         metavar="HxW", help="input shapes for --weights (default 384x640 640x640 416x416 256x416)")
-    parser.add_argument("--eval-images", type=int, default=300, help="sim validation images for the mAP of each "
+    parser.add_argument("--eval-images", type=int_in(1), default=300, help="sim validation images for the mAP of each "
                         "shape (default 300)")
     parser.add_argument("--no-variants", action="store_true", help="skip the variant table and the op profile")
     parser.add_argument("--no-overlap", action="store_true", help="skip the second-thread capture run")
@@ -128,6 +129,9 @@ def main(args: argparse.Namespace) -> int:
         for path in write_report(result, args.render.parent, args.markdown):
             print(f"wrote {path}")
         return 0
+    if args.markdown is not None and args.report is None:
+        raise BenchError(f"--markdown {args.markdown}: needs --report DIR (the page links the PNGs written there), "
+                         "or --render JSON")
     if not 1 <= args.threads <= 64:  # [model] threads' range
         raise BenchError(f"--threads {args.threads}: expected 1..64")
     if args.frames < 1 or args.variant_runs < 1:

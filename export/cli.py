@@ -24,6 +24,7 @@ import argparse
 import json
 
 from edge_runtime.errors import require
+from models.variants import VARIANTS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calib", metavar="SOURCE", help="calibration images: a folder, a glob, or synthetic:N")
     parser.add_argument("--calib-count", type=int, default=None, help="use at most this many images (default 32)")
     parser.add_argument("--bare", action="store_true", help="write only yolov5's stride and names metadata")
-    parser.add_argument("--variant", help="refuse weights that are not this variant")
+    parser.add_argument("--variant", choices=VARIANTS, help="refuse weights that are not this variant")
     parser.add_argument("--nc", type=int, help="refuse weights that do not have this many classes")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
 

@@ -110,6 +110,11 @@ def export_onnx(
         raise ExportError("--bare writes yolov5's plain FP32 layout; it cannot be combined with --int8")
     if opset < 11:
         raise ExportError(f"--opset {opset} is too old; use 11 or newer (17 recommended)")
+    from torch.onnx import _constants as onnx_constants  # the exporter's own limit (23 in torch 2.13)
+
+    newest = min(onnx_constants.ONNX_TORCHSCRIPT_EXPORTER_MAX_OPSET, onnx_constants.ONNX_MAX_OPSET)
+    if opset > newest:
+        raise ExportError(f"--opset {opset}: this torch exports at most opset {newest} (17 recommended)")
     out = Path(out)
     with _torch_threads(1):
         return _export(ck, weights, out, imgsz_hw, stride, opset, dynamic, bare, int8, calib, calib_count, t_start)

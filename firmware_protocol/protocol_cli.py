@@ -21,6 +21,7 @@ import json
 import string
 from pathlib import Path
 
+from edge_runtime.argtypes import int_in
 from firmware_protocol import codec
 from firmware_protocol.bench import codec_throughput, link_latency
 from firmware_protocol.errors import DecodeError, ProtocolError
@@ -87,8 +88,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     dec = sub.add_parser("decode", help="decode a captured byte dump (raw or hex)")
     dec.add_argument("dump", type=Path, help="file with the bytes of one direction of the line")
     bench = sub.add_parser("bench", help="codec frames/s and link round-trip p50/p99")
-    bench.add_argument("--frames", type=int, default=200_000, help="frames to encode and parse (default 200000)")
-    bench.add_argument("--commands", type=int, default=2000, help="GET_STATUS round trips (default 2000)")
+    bench.add_argument("--frames", type=int_in(1), default=200_000, help="frames to encode and parse (default 200000)")
+    bench.add_argument("--commands", type=int_in(1), default=2000, help="GET_STATUS round trips (default 2000)")
     bench.add_argument("--url", default="emu",
                        help="link URL (default: emu, the emulator on a pty; emu?noise=0.01 spoils 1%% of bytes each way)")
     bench.add_argument("--json", type=Path, metavar="FILE", help="also write the figures as JSON")
@@ -103,8 +104,6 @@ def main(args: argparse.Namespace) -> int:
               f"cobs_errors={counters['cobs_errors']} oversize={counters['oversize']} "
               f"dropped_bytes={counters['dropped_bytes']}")
         return 0
-    if args.frames < 1 or args.commands < 1:
-        raise ProtocolError(f"--frames {args.frames} / --commands {args.commands}: expected >= 1")
     report = dict(codec=codec_throughput(args.frames), link=link_latency(args.url, args.commands))
     c, lk = report["codec"], report["link"]
     print(f"codec: encode {c['encode_frames_per_s']:,.0f} frames/s, parse {c['parse_frames_per_s']:,.0f} frames/s "

@@ -224,6 +224,7 @@ def test_parse_size_refuses_a_side_the_models_stride_does_not_tile():
     (["--precision", "fp16"], "--precision: fp16 is not one of fp32, int8"),
     (["--threads", "99"], "--threads 99: expected 1..64"),
     (["--render", "pyproject.toml"], "not a bench.json (not JSON"),
+    (["--markdown", "x.md"], "--markdown x.md: needs --report DIR"),
     (["--render", "calib/default_sim_calib.json"], "not a bench.json written by `coldpick bench --report`"),
 ])
 def test_bad_bench_options_are_one_line_before_anything_is_measured(argv, message):

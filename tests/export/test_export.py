@@ -146,6 +146,7 @@ def test_bad_options_are_refused_before_any_work(tmp_path, base_n):
         (dict(int8=True), "--int8 needs --calib"),
         (dict(int8=True, calib="synthetic:2", opset=12), "opset >= 13"),
         (dict(opset=9), "too old"),
+        (dict(opset=99), "this torch exports at most opset 20"),  # was: 582 lines of Torch IR, then an error
         (dict(imgsz=(100, 160)), "multiple of the model's stride 32"),
         (dict(int8=True, calib=str(tmp_path / "nothing-here")), "no images found"),
     ]
