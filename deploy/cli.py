@@ -12,7 +12,8 @@ the user, reloads udev and systemd, and restarts a running service; on an image 
 the image's /etc/passwd. An upgrade builds the new venv beside the old one and swaps it in only once it
 runs; the old one stays as /opt/coldpick/venv.prev. `rollback` swaps the two back (a second rollback
 redoes the upgrade). `verify` checks an installed root: every file against the sha256 the install
-recorded, the venv's files against pip's RECORDs, the config through the runtime's own loader, no torch.
+recorded (an edited config or udev rule is shown, not a problem), the venv's files against pip's RECORDs,
+the config through the runtime's own loader, no torch; each problem it finds says what mends it.
 `uninstall` removes all of it, including the state and logs folders.
 
 examples:
@@ -72,7 +73,7 @@ def main(args: argparse.Namespace) -> int:
         problems = verify(opts, echo=print)
         if problems:
             raise DeployError(f"verify: {len(problems)} problem(s) under {args.root}; "
-                              "`coldpick deploy install` puts the files back")
+                              "each PROBLEM line says what mends it")
         print(f"verify: {args.root} is as installed")
         return 0
     run = {"install": install, "uninstall": uninstall, "rollback": rollback}[args.action]

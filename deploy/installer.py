@@ -595,10 +595,14 @@ def _stamp(venv: Path) -> dict:
         return {}
 
 
+REINSTALL = "`coldpick deploy install` puts it back"
+
+
 def verify(opts: Options, echo: Callable[[str], None] = print) -> list[str]:
     """Check an installed root: files against the manifest's sha256s, the boot symlink, the config (parsed
     and range-checked), and the venv (no torch, coldpick starts, every file as pip's RECORD hashed it).
-    Prints what it checks; returns the problems found (empty: the root is as installed)."""
+    Prints what it checks; returns the problems found, each saying what mends it (empty: as installed).
+    An edited config or udev rule is reported, not a problem: the operator is meant to edit those."""
     root = opts.root
     manifest = _read_manifest(root)
     if not manifest:
@@ -607,37 +611,56 @@ def verify(opts: Options, echo: Callable[[str], None] = print) -> list[str]:
     for rel, digest in sorted(manifest.get("files", {}).items()):
         path = root / rel
         if not path.is_file():
-            problems.append(f"missing /{rel}")
-        elif sha256(path.read_bytes()) != digest:
-            if rel == CONFIG:
-                echo(f"ok        /{rel}  (local edits)")
-            else:
-                problems.append(f"changed /{rel}: sha256 differs from the installed file")
-        else:
+            problems.append(f"missing /{rel}: {REINSTALL}")
+        elif sha256(path.read_bytes()) == digest:
             echo(f"ok        /{rel}")
+        elif rel in OPERATOR_FILES:
+            echo(f"edited    /{rel}  (local edits, which install keeps)")
+        else:
+            problems.append(f"changed /{rel}: sha256 differs from the installed file; {REINSTALL}")
+        if rel in OPERATOR_FILES and (root / (rel + NEW_SUFFIX)).is_file():
+            echo(f"new       /{rel}{NEW_SUFFIX}  (a newer version from an install: merge it into /{rel} by hand, "
+                 "then remove it)")
     problems += _config_problems(root / CONFIG)
     if manifest.get("enabled"):
         link = root / ENABLE_LINK
         if not link.is_symlink() or os.readlink(link) != "/" + UNIT:
-            problems.append(f"/{ENABLE_LINK} is not a symlink to /{UNIT}: the service will not start at boot")
+            problems.append(f"/{ENABLE_LINK} is not a symlink to /{UNIT}: the service will not start at boot; "
+                            f"{REINSTALL}")
     venv = root / VENV
-    if manifest.get("venv") or venv.exists():
-        if not (venv / "bin" / "python").exists():
-            problems.append(f"missing /{VENV}")
-        else:
-            try:
-                _check_venv(venv, f"/{VENV}", smoke_cli=_stamp(venv).get("deps") != "none (--no-deps)")
-            except DeployError as exc:
-                problems.append(str(exc))
-            files, bad = _record_problems(root, venv)
-            problems += bad
-            echo(f"ok        /{VENV}  ({files} files checked against pip's RECORDs, {len(bad)} wrong)")
+    if not venv.exists():
+        # Also after `install --no-venv`: the unit runs /opt/coldpick/venv/bin/coldpick, so it cannot start.
+        problems.append(f"missing /{VENV}, which the unit runs coldpick from: `coldpick deploy install` "
+                        "(without --no-venv) builds it")
+    else:
+        problems += _venv_problems(root, venv, echo)
     for problem in problems:
         echo(f"PROBLEM   {problem}")
     return problems
 
 
+def _venv_problems(root: Path, venv: Path, echo: Callable[[str], None]) -> list[str]:
+    """What is wrong with the installed venv, the last problem saying how to mend it.
+
+    install rebuilds the venv only when what it is built from changes, not when its files do, so a
+    damaged venv has to go first.
+    """
+    mend = f"; the venv is damaged: remove /{VENV}, then `coldpick deploy install` builds it afresh (/{VENV_PREV} stays)"
+    if not (venv / "bin" / "python").exists():
+        return [f"missing /{VENV}/bin/python" + mend]
+    damaged = []
+    try:
+        _check_venv(venv, f"/{VENV}", smoke_cli=_stamp(venv).get("deps") != "none (--no-deps)")
+    except DeployError as exc:
+        damaged.append(str(exc))
+    files, bad = _record_problems(root, venv)
+    echo(f"ok        /{VENV}  ({files} files checked against pip's RECORDs, {len(bad)} wrong)")
+    damaged += bad
+    return [*damaged[:-1], damaged[-1] + mend] if damaged else []
+
+
 def _config_problems(path: Path) -> list[str]:
+    """The config as the service would load it: a bad value is the operator's to fix (install keeps the file)."""
     from edge_runtime.config import load_config
     from edge_runtime.errors import ConfigError
 
@@ -646,7 +669,11 @@ def _config_problems(path: Path) -> list[str]:
     try:
         load_config(path)
     except ConfigError as exc:
-        return [f"/{CONFIG} would stop the service (exit 78): {exc}"]
+        detail = str(exc).removeprefix(f"config {path}: ")
+        key = re.search(r"\[[A-Za-z0-9_.-]+\] [A-Za-z0-9_-]+", detail)
+        what = f"{key.group(0)} in /{CONFIG}" if key else f"/{CONFIG}"
+        return [f"/{CONFIG}: {detail}: the service would stop with exit 78 (EX_CONFIG), and install never "
+                f"overwrites this file: fix {what}"]
     return []
 
 

@@ -442,29 +442,58 @@ def test_verify_passes_on_an_install_and_names_each_damage(tmp_path, venv_root):
     cli = next((root / VENV).rglob("site-packages/edge_runtime/cli.py"))
     cli.write_bytes(cli.read_bytes() + b"\n")
     problems = installer.verify(Options(root=root), echo=quiet)
-    assert problems[:2] == [f"changed /{UNIT}: sha256 differs from the installed file",
-                            f"missing /{installer.UDEV_RULE}"]
+    assert problems[:2] == [f"changed /{UNIT}: sha256 differs from the installed file; {installer.REINSTALL}",
+                            f"missing /{installer.UDEV_RULE}: {installer.REINSTALL}"]
     assert "[model] threads" in problems[2] and "exit 78" in problems[2]
     assert problems[3].startswith(f"/{ENABLE_LINK} is not a symlink")
-    assert problems[4] == f"changed /{cli.relative_to(root)}: sha256 differs from pip's RECORD"
+    assert problems[4] == (f"changed /{cli.relative_to(root)}: sha256 differs from pip's RECORD; the venv is damaged: "
+                           f"remove /{VENV}, then `coldpick deploy install` builds it afresh (/{installer.VENV_PREV} stays)")
     assert len(problems) == 5
 
 
-def test_cli_verify_and_rollback_fail_in_one_line(tmp_path):
-    def deploy(*args):
-        return subprocess.run([sys.executable, "-m", "edge_runtime.cli", "deploy", *args, "--root", str(tmp_path)],
+def test_verify_reports_operator_edits_and_gives_the_config_its_own_hint(tmp_path, venv_root):
+    root = tmp_path / "box"
+    shutil.copytree(venv_root / "opt", root / "opt", symlinks=True)
+    shutil.copytree(venv_root / "etc", root / "etc", symlinks=True)
+    rule = root / installer.UDEV_RULE
+    rule.write_text(rule.read_text().replace('"0483"', '"1a86"'))  # README step 1
+    (root / (installer.UDEV_RULE + ".new")).write_text("# a newer rule\n")
+    lines: list[str] = []
+    assert installer.verify(Options(root=root), echo=lines.append) == []
+    assert f"edited    /{installer.UDEV_RULE}  (local edits, which install keeps)" in lines
+    assert any(line.startswith(f"new       /{installer.UDEV_RULE}.new  (") and "merge it" in line for line in lines)
+
+    config = root / CONFIG
+    config.write_text(config.read_text().replace("threads = 2", "threads = 0"))
+    problems = installer.verify(Options(root=root), echo=quiet)
+    assert problems == [f"/{CONFIG}: [model] threads: expected an integer in 1..64, got 0: the service would stop "
+                        "with exit 78 (EX_CONFIG), and install never overwrites this file: "
+                        f"fix [model] threads in /{CONFIG}"]
+
+
+def test_verify_after_no_venv_reports_the_venv_the_unit_needs(wheel, tmp_path):
+    install(Options(root=tmp_path, venv=False, wheel=wheel), echo=quiet)
+    assert installer.verify(Options(root=tmp_path), echo=quiet) == [
+        f"missing /{VENV}, which the unit runs coldpick from: `coldpick deploy install` (without --no-venv) builds it"]
+
+
+def test_cli_verify_and_rollback_fail_in_one_line(tmp_path, venv_root):
+    def deploy(*args, root=tmp_path):
+        return subprocess.run([sys.executable, "-m", "edge_runtime.cli", "deploy", *args, "--root", str(root)],
                               capture_output=True, text=True, cwd=ROOT)
 
     proc = deploy("verify")
     assert proc.returncode == 2 and proc.stderr.strip() == (
         f"coldpick deploy: error: nothing installed under {tmp_path}: no /{MANIFEST}")
+    proc = deploy("verify", root=venv_root)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith(f"verify: {venv_root} is as installed")
     assert deploy("install", "--no-venv").returncode == 0
-    proc = deploy("verify")
-    assert proc.returncode == 0 and proc.stdout.strip().endswith(f"verify: {tmp_path} is as installed")
     (tmp_path / UNIT).unlink()
     proc = deploy("verify")
-    assert proc.returncode == 2 and f"PROBLEM   missing /{UNIT}" in proc.stdout
-    assert proc.stderr.strip().startswith("coldpick deploy: error: verify: 1 problem(s)")
+    assert proc.returncode == 2 and f"PROBLEM   missing /{UNIT}: {installer.REINSTALL}" in proc.stdout
+    assert f"PROBLEM   missing /{VENV}, which the unit runs" in proc.stdout
+    assert proc.stderr.strip() == (f"coldpick deploy: error: verify: 2 problem(s) under {tmp_path}; "
+                                   "each PROBLEM line says what mends it")
     proc = deploy("rollback")
     assert proc.returncode == 2 and "no previous venv to roll back to" in proc.stderr
 
