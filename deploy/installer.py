@@ -397,6 +397,9 @@ def plan_install(opts: Options, workdir: Path) -> list[Action]:
     root = opts.root
     if opts.wheel is not None and not opts.wheel.is_file():
         raise DeployError(f"--wheel {opts.wheel}: no such file")
+    # pip would only warn that it ignores the folder, then fail on the first dependency, folders made by then.
+    if opts.find_links is not None and not opts.find_links.is_dir():
+        raise DeployError(f"--find-links {opts.find_links}: no such folder (the wheelhouse of the runtime deps)")
     manifest = _read_manifest(root)
     actions: list[Action] = []
     files: dict[str, tuple[bytes, int]] = {dst: (shipped_file(src), 0o644) for src, dst in SHIPPED.items()

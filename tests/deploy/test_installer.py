@@ -244,6 +244,15 @@ def test_cli_refuses_a_relative_root_in_one_line(tmp_path):
     assert proc.stderr.strip() == "coldpick deploy: error: --root relative/dir: must be an absolute path"
 
 
+def test_cli_refuses_a_missing_wheelhouse_before_doing_anything(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "deploy", "install", "--root", str(tmp_path),
+                           "--find-links", str(tmp_path / "nonexist")], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.strip() == (f"coldpick deploy: error: --find-links {tmp_path}/nonexist: no such folder "
+                                   "(the wheelhouse of the runtime deps)")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_cli_dry_run_prints_the_plan(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "deploy", "install", "--root", str(tmp_path),
                            "--no-venv", "--dry-run"], capture_output=True, text=True, cwd=ROOT)
