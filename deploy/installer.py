@@ -34,7 +34,7 @@ import tempfile
 import tomllib
 import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -606,6 +606,7 @@ def verify(opts: Options, echo: Callable[[str], None] = print) -> list[str]:
     and range-checked), and the venv (no torch, coldpick starts, every file as pip's RECORD hashed it).
     Prints what it checks; returns the problems found, each saying what mends it (empty: as installed).
     An edited config or udev rule is reported, not a problem: the operator is meant to edit those."""
+    opts = _checked(opts)
     root = opts.root
     manifest = _read_manifest(root)
     if not manifest:
@@ -722,7 +723,7 @@ def run_plan(actions: list[Action], dry_run: bool, echo: Callable[[str], None]) 
 
 def install(opts: Options, echo: Callable[[str], None] = print) -> list[Action]:
     """Plan and (unless dry_run) apply an install; returns the plan."""
-    _check_root(opts.root)
+    opts = _checked(opts)
     with tempfile.TemporaryDirectory(prefix="coldpick-deploy-") as workdir:
         actions = plan_install(opts, Path(workdir))
         run_plan(actions, opts.dry_run, echo)
@@ -731,7 +732,7 @@ def install(opts: Options, echo: Callable[[str], None] = print) -> list[Action]:
 
 def rollback(opts: Options, echo: Callable[[str], None] = print) -> list[Action]:
     """Plan and (unless dry_run) apply a rollback to the previous venv; returns the plan."""
-    _check_root(opts.root)
+    opts = _checked(opts)
     actions = plan_rollback(opts)
     run_plan(actions, opts.dry_run, echo)
     return actions
@@ -739,14 +740,20 @@ def rollback(opts: Options, echo: Callable[[str], None] = print) -> list[Action]
 
 def uninstall(opts: Options, echo: Callable[[str], None] = print) -> list[Action]:
     """Plan and (unless dry_run) apply an uninstall; returns the plan."""
-    _check_root(opts.root)
+    opts = _checked(opts)
     actions = plan_uninstall(opts)
     run_plan(actions, opts.dry_run, echo)
     return actions
 
 
-def _check_root(root: Path) -> None:
-    if not root.is_absolute():
-        raise DeployError(f"--root {root}: must be an absolute path")
-    if not root.is_dir():
-        raise DeployError(f"--root {root}: no such folder")
+def _checked(opts: Options) -> Options:
+    """`opts` with its root resolved, or DeployError if it is relative or not a folder.
+
+    Resolved because the plan tells the live box from an image by `root == Path("/")`: `/tmp/..` or a
+    symlink to / would otherwise pass for an image while its etc/ is the live /etc.
+    """
+    if not opts.root.is_absolute():
+        raise DeployError(f"--root {opts.root}: must be an absolute path")
+    if not opts.root.is_dir():
+        raise DeployError(f"--root {opts.root}: no such folder")
+    return replace(opts, root=opts.root.resolve())

@@ -244,6 +244,19 @@ def test_cli_refuses_a_relative_root_in_one_line(tmp_path):
     assert proc.stderr.strip() == "coldpick deploy: error: --root relative/dir: must be an absolute path"
 
 
+def test_a_root_with_dot_dot_is_resolved_before_live_or_image_is_decided(wheel, tmp_path):
+    # <tmp>/a/.. is <tmp>; the same code path would take /tmp/.. for the live / (never tried here).
+    (tmp_path / "a").mkdir()
+    (tmp_path / "etc").mkdir()
+    (tmp_path / "etc/passwd").write_text("root:x:0:0:root:/root:/bin/sh\n")
+    lines: list[str] = []
+    plan = install(Options(root=tmp_path / "a" / "..", venv=False, wheel=wheel, dry_run=True), echo=lines.append)
+    hooks = [a.note for a in plan if a.verb == "run"]
+    assert hooks == [f"systemd-sysusers --root={tmp_path} {tmp_path}/etc/sysusers.d/coldpick.conf"]
+    assert installer._checked(Options(root=tmp_path / "a" / "..")).root == tmp_path
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "etc"]  # a dry run
+
+
 def test_cli_refuses_a_missing_wheelhouse_before_doing_anything(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "edge_runtime.cli", "deploy", "install", "--root", str(tmp_path),
                            "--find-links", str(tmp_path / "nonexist")], capture_output=True, text=True, cwd=ROOT)
