@@ -35,7 +35,8 @@ from edge_runtime.plan import (
     Choice, EnvelopeError, McuNotReady, NoTarget, PickOutcome, Picker, StopRequested, Target, choose_target,
     column_blocked, covered_by_better,
 )
-from firmware_protocol.errors import CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed
+from firmware_protocol.errors import (CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed,
+                                      ProtocolError)
 
 log = logging.getLogger("coldpick.loop")
 
@@ -308,6 +309,7 @@ class EdgeLoop:
         self.gripped: list[int] = []  # carton ids the emulator's cup took, in order (sim + emu only)
         self.estop_latched = False  # seen latched at the last look; no pick starts while it is
         self._faults_in_row = 0
+        self._in_pick = False
         self._settled_at = 0.0  # monotonic s when the last pick ended; older frames show the old stack
         self._ready_sent = False
         self._status_mark = (0.0, 0)  # (monotonic s, frames) when STATUS was last sent, for its FPS
@@ -318,6 +320,7 @@ class EdgeLoop:
         t_start = time.monotonic()
         bounded = frames is not None or picks is not None
         c = self.report.counters
+        self._in_pick = False  # a pick a stop request ended in an earlier run() is not this run's
         try:
             self._start_up()
             while True:
@@ -346,6 +349,17 @@ class EdgeLoop:
             self._safe_stop()
         except SourceEnded as exc:
             self.report.stop_reason = f"source ended: {exc}"
+        except (ProtocolError, ColdpickError) as exc:  # the link, the MCU or the source gave out: the run ends
+            self.report.stop_reason = f"ended by an error: {exc}"
+            if isinstance(exc, LinkError) and not isinstance(exc, LinkTimeout):
+                c.link_faults += 1
+            if self._in_pick:
+                c.picks_failed += 1
+                self._in_pick = False
+            if self.picker.holding:
+                log.error("a carton is still on the cup (the suction was on at the last status); the next run "
+                          "puts it down before picking")
+            raise
         finally:
             self.report.wall_s = time.monotonic() - t_start
             self.report.capture = self.capture.stats.as_dict()
@@ -447,12 +461,15 @@ class EdgeLoop:
                 if refined.target is not None and refined.target.index != target.index:
                     c.retargets += 1
                 return refined.target
+        self._in_pick = True  # an error that ends the run from inside the pick counts it as failed (run())
         try:
             outcome = self.picker.pick(target, retarget=retarget, status=self.picker.last_status)
         except McuNotReady as exc:
+            self._in_pick = False
             self._make_ready(exc.status)  # no pick was started: nothing to count but the fault
             return None
         except NoTarget as exc:
+            self._in_pick = False
             c.refine_aborts += 1
             c.empty_frames += 1
             log.warning("no pick from this frame: %s", exc)
@@ -469,6 +486,7 @@ class EdgeLoop:
             log.error("link fault during pick: %s", exc)
             outcome = PickOutcome(False, f"link: {exc}", 0, time.monotonic() - t0)
             self._recover_after_failure()
+        self._in_pick = False  # (not in a finally: run() must see it set when an error ends the run mid-pick)
         c.empty_frames = 0  # a pick was attempted: the frames without one start counting again
         target = outcome.target or target
         ids, faces_world_m = truth_faces(truth)
@@ -494,7 +512,8 @@ class EdgeLoop:
         if carton in ids:
             error_xyz_mm = (target.face_world_m - faces_world_m[ids.index(carton)]) * 1e3
             error_mm = float(np.linalg.norm(error_xyz_mm))
-            r.pick_error_mm.append(error_mm)
+            if outcome.ok:  # the summary's "picked cartons": a failed pick's carton was not picked
+                r.pick_error_mm.append(error_mm)
         return PickRecord(
             n=c.picks_ok + c.picks_failed,
             carton=carton or f"det{target.index}",
@@ -518,12 +537,22 @@ class EdgeLoop:
         return PickOutcome(False, "MCU reset mid-cycle", 0, time.monotonic() - t0)
 
     def _start_up(self) -> None:
-        """Home, after clearing a fault the MCU kept from before (the host went away: WATCHDOG)."""
+        """Home, after clearing a fault the MCU kept from before (the host went away: WATCHDOG).
+
+        A carton still on the cup from an earlier run (stopped while holding one: the MCU keeps the suction on)
+        is known from the MCU's own status, not from this process's memory: it is put down before any pick.
+        """
         status = self.link.get_status()
+        if status.suction_on and status.vacuum_ok:
+            self.picker.holding = True
+            log.warning("a carton is on the cup from before this run (suction on, vacuum %.0f kPa): homing with it, "
+                        "then putting it down at the place position before picking", status.vacuum_kpa)
         if status.state in ("FAULT", "ESTOP"):
             self._make_ready(status)
-        else:
-            self._home()
+            return
+        self._home()
+        if self.picker.holding:
+            self.picker.put_down()
 
     def _home(self) -> None:
         for attempt in range(3):
@@ -540,7 +569,30 @@ class EdgeLoop:
             except LinkTimeout as exc:
                 self.report.counters.link_faults += 1
                 log.error("link fault while homing (%s); retrying", exc)
+            except MotionFailed as exc:
+                # The MCU faulted mid-home (a watchdog trip on a noisy line, a stall): cleared and homed again,
+                # within the same three tries.
+                status = self.link.get_status()
+                if status.state != "FAULT" or "ESTOP" in status.faults:
+                    raise
+                self.report.counters.mcu_faults += 1
+                faults = ", ".join(status.faults) or status.state
+                log.warning("MCU fault %s while homing (%s); clearing it and homing again", faults, exc)
+                self._reset_fault(faults)
         raise LinkError("could not home the gantry after 3 tries")
+
+    def _reset_fault(self, faults: str, tries: int = 5, wait_s: float = 0.5) -> None:
+        """RESET a faulted MCU; a condition still present (a jam not yet freed) is retried for a few seconds."""
+        for attempt in range(tries):
+            try:
+                self.link.reset()
+                return
+            except CommandFailed as exc:
+                if attempt == tries - 1:
+                    raise McuFaultPersists(f"the MCU fault {faults} cannot be cleared ({exc}); free the cause, "
+                                           "then start again") from None
+                log.warning("MCU fault %s cannot be cleared yet (%s); trying again in %.1f s", faults, exc, wait_s)
+                self.stop.wait(wait_s)
 
     def _recover_after_failure(self) -> None:
         """After a failed pick: clear an MCU fault, or stop the gantry and vent unless a carton is held."""

@@ -41,7 +41,7 @@ import numpy as np
 
 from edge_runtime.config import PlannerConfig, WorkspaceConfig
 from edge_runtime.errors import ColdpickError
-from firmware_protocol.errors import LinkTimeout, MotionFailed
+from firmware_protocol.errors import CommandFailed, LinkError, LinkTimeout, MotionFailed
 
 log = logging.getLogger("coldpick.plan")
 
@@ -454,12 +454,19 @@ class Picker:
             except LinkTimeout:
                 if time.monotonic() > deadline:
                     self.safe_stop()
-                    raise MotionFailed(seq, f"UNFINISHED after {self.planner.motion_timeout_s:.0f} s ({what}); "
-                                            f"stopped", (0, 0, 0)) from None
+                    raise MotionFailed(seq, f"UNFINISHED after {self.planner.motion_timeout_s:g} s ({what}); "
+                                            f"stopped", self._position_um()) from None
             except MotionFailed as exc:
                 raise MotionFailed(exc.seq, f"{exc.result} during: {what}", exc.position_um) from None
             finally:
                 self.tick()
+
+    def _position_um(self) -> tuple[int, int, int] | None:
+        """Where the tool is, from a fresh STATUS; None when the MCU does not answer (the error then says nothing)."""
+        try:
+            return tuple(self.link.get_status().position_um)
+        except (LinkError, CommandFailed):
+            return None
 
     def _vacuum_now(self) -> bool:
         return self.link.get_status().vacuum_kpa >= self.planner.vacuum_min_kpa

@@ -77,7 +77,10 @@ def main(args: argparse.Namespace) -> int:
             try:
                 report = loop.run(frames=args.frames, picks=args.picks, on_pick=_print_pick)
             except (ColdpickError, ProtocolError):
-                print_summary(loop.report.summary())  # what was done before the link or source gave out
+                summary = loop.report.summary()  # what was done before the link, MCU or source gave out
+                print_summary(summary)
+                if args.json:  # the last line is the JSON object, on a run that ended on an error too
+                    print(json.dumps(summary, default=_jsonable, allow_nan=False), flush=True)
                 raise
     finally:
         for signum, handler in previous.items():
@@ -302,7 +305,8 @@ def print_summary(s: dict[str, Any]) -> None:
         f"  link: {link.get('commands', 0)} commands, retransmits {link.get('retransmits', 0)}, timeouts "
         f"{link.get('timeouts', 0)}, NACKs {link.get('nacks', 0)}, CRC errors {link.get('crc_errors', 0)}, "
         f"dropped bytes {link.get('dropped_bytes', 0)}, RTT p50/p99 {fmt(link.get('rtt_p50_ms'))}/"
-        f"{fmt(link.get('rtt_p99_ms'))} ms; loop link faults {c['link_faults']}, MCU resets {c['mcu_resets']}",
+        f"{fmt(link.get('rtt_p99_ms'))} ms; loop link faults {c['link_faults']}, MCU resets {c['mcu_resets']}, "
+        f"MCU faults cleared {c['mcu_faults']}, e-stops {c['estops']}, homings {c['rehomes']}",
     ]
     print("\n".join(lines), flush=True)
 

@@ -9,6 +9,7 @@ beyond issue 7's acceptance list (noisy line, watchdog, e-stop, SIGINT) are mark
 
 import dataclasses
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -147,6 +148,77 @@ def test_a_calibration_for_another_image_size_is_refused_before_the_link_opens(t
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     assert f"error: [stereo] calibration {bad}" in out.stderr and "homing" not in out.stderr, out.stderr
+
+
+def test_a_carton_left_on_the_cup_by_an_earlier_run_is_put_down_before_the_next_pick(make_loop, caplog):
+    # An earlier run stopped while holding a carton (SIGTERM: the suction stays on). A new run knows of it only
+    # from the MCU's status, so it must read it there, put the carton down, and only then pick.
+    loop, _scene, emulator = make_loop()
+    watcher = threading.Thread(target=lambda: (_wait_for(lambda: loop.gripped, 120), loop.stop.set()), daemon=True)
+    watcher.start()
+    first = loop.run(picks=1)
+    watcher.join()
+    assert first.stop_reason.startswith("stopped"), first.stop_reason
+    status = loop.link.get_status()
+    assert status.suction_on and status.vacuum_ok  # the carton is still on the cup
+    loop.picker.holding, loop.stop = False, threading.Event()  # what a fresh process remembers: nothing
+    loop.picker.stop = loop.stop
+    mark = len(emulator.log_entries())
+    with caplog.at_level(logging.WARNING, logger="coldpick.loop"):
+        loop.run(picks=1)
+    assert "a carton is on the cup from before this run" in caplog.text
+    kinds = [e.kind for e in emulator.log_entries()[mark:] if e.kind in ("grip", "release")]
+    assert kinds[:3] == ["release", "grip", "release"], kinds  # put down first, then the new pick
+
+
+def test_a_fault_while_homing_is_cleared_and_homed_again(make_loop, caplog):
+    # The MCU faults during the start-up home (here a jammed Z axis, freed once it has latched STALL; on a noisy
+    # line, a watchdog trip): cleared with RESET and homed again, not the end of the run.
+    loop, _scene, emulator = make_loop()
+    emulator.stall_axis("z")
+
+    def free_after_the_fault():
+        _wait_for(lambda: emulator.log_entries("fault"), 120)
+        emulator.stall_axis("z", False)
+
+    threading.Thread(target=free_after_the_fault, daemon=True).start()
+    with caplog.at_level(logging.WARNING, logger="coldpick.loop"):
+        report = loop.run(frames=1)
+    assert report.stop_reason == "1 frames done", report.stop_reason
+    assert report.counters.mcu_faults == 1 and "while homing" in caplog.text
+    assert loop.link.get_status().state != "FAULT"
+
+
+def test_an_mcu_that_dies_mid_pick_ends_the_run_with_the_pick_counted_and_a_json_line(tmp_path):
+    # The MCU as its own process (`coldpick emulator`), killed while a carton is on the cup: the run ends with an
+    # error, and its summary counts the pick under way as failed, the link fault, and says why it stopped.
+    link = tmp_path / "mcu"
+    emu = subprocess.Popen([sys.executable, "-m", "edge_runtime.cli", "emulator", "--time-scale", "20",
+                            "--surface", "everywhere", "--link", str(link)], cwd=ROOT,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(link.exists, 60)
+        run = subprocess.Popen([sys.executable, "-m", "edge_runtime.cli", "run", "--link", str(link), "--picks", "3",
+                                "--json"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for line in run.stderr:  # the run's log
+            if "carton held" in line:
+                emu.kill()
+                break
+        out, err = run.communicate(timeout=120)
+    finally:
+        emu.kill()
+        emu.wait()
+    assert run.returncode == 2 and "Traceback" not in err, err
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["picks_failed"] >= 1 and summary["counters"]["link_faults"] >= 1, summary["counters"]
+    assert summary["stop_reason"].startswith("ended by an error"), summary["stop_reason"]
+    assert "a carton is still on the cup" in err
+
+
+def _wait_for(condition, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def test_frames_in_manual_mode_do_not_count_as_nothing_to_pick(make_loop):

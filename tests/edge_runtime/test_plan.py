@@ -12,6 +12,7 @@ from edge_runtime.plan import (
     EnvelopeError, McuNotReady, NoTarget, Picker, StopRequested, choose_target, column_blocked, covered_by_better,
 )
 from firmware_protocol.emulator import EmulatorOptions
+from firmware_protocol.errors import MotionFailed
 from firmware_protocol.link import open_link
 
 CONFIG = load_config()
@@ -359,3 +360,17 @@ def test_a_box_straddling_two_better_boxes_is_covered_and_a_lone_box_is_not():
     assert covered[2] > 0.9 and covered[3] == 0.0
     assert covered[0] == 0.0 and covered[1] < 0.02  # A and B barely touch, and only the better one counts
     assert covered_by_better(np.zeros((0, 6))).shape == (0,)
+
+
+def test_a_motion_that_outlasts_its_timeout_is_stopped_and_reported_where_it_really_is(emu_link):
+    import dataclasses
+
+    link, _grips, _ = emu_link(face_probe(), time_scale=5.0)  # the move takes about a second even so
+    Picker(link, PLANNER, WORKSPACE).home()
+    picker = Picker(link, dataclasses.replace(PLANNER, motion_timeout_s=0.4), WORKSPACE)
+    with pytest.raises(MotionFailed) as failed:
+        picker.move((1.5, 1.0, 1.2), 0.2, "a long slow move")
+    where = link.get_status().position_um
+    assert "UNFINISHED after 0.4 s (a long slow move)" in str(failed.value)
+    assert failed.value.position_um is not None and failed.value.position_um != (0, 0, 0)  # was made up as 0, 0, 0
+    assert np.abs(np.subtract(failed.value.position_um, where)).max() < 2000  # where it stopped, to 2 mm
