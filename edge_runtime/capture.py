@@ -408,6 +408,7 @@ class Capture:
         self._opened = False
         self._failures_in_row = 0
         self._retry_at = 0.0
+        self._asked_s = 0.0
         self._slot = _Slot()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -436,6 +437,7 @@ class Capture:
         SourceEnded when a finite source is exhausted.
         """
         deadline = time.monotonic() + timeout_s
+        self._asked_s = timeout_s  # for the FrameTimeout's text
         while True:
             frame = self._wait_live(deadline) if self.backend.live else self._read_on_demand(deadline)
             age_s = time.monotonic() - frame.t_capture
@@ -479,7 +481,8 @@ class Capture:
                 raise FrameTimeout(f"{self.name}: no new frame for the last {self._timeout_text()}")
 
     def _timeout_text(self) -> str:
-        return f"while retrying ({self.stats.read_failures} read failures, last: {self.stats.last_error or 'none'})"
+        return (f"{self._asked_s:g} s, while retrying ({self.stats.read_failures} read failures, last: "
+                f"{self.stats.last_error or 'none'})")
 
     def _read_once(self, deadline: float) -> StereoFrame | None:
         """One attempt: wait out the backoff, (re)open, read. None after a counted failure."""

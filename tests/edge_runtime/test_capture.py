@@ -169,7 +169,7 @@ def test_source_that_disappears_is_reopened_with_backoff_and_counted(tmp_path, c
         cap.next_frame(timeout_s=1.0)
         unplugged = tmp_path / "unplugged"
         frames.rename(unplugged)  # the camera goes away
-        with pytest.raises(FrameTimeout):
+        with pytest.raises(FrameTimeout, match=r"dir: no new frame for the last 0\.6 s, while retrying"):
             cap.next_frame(timeout_s=0.6)
         failures = cap.stats.read_failures + cap.stats.open_failures
         # backoff doubles up to 0.2 s, so 0.6 s holds a handful of tries, not hundreds
