@@ -367,8 +367,8 @@ def make_backend(url: str, cfg: SourceConfig) -> Backend:
         try:
             return kind_(params.get(key, default))
         except ValueError:
-            raise SourceError(f"source {url!r}: {key}={params[key]!r} is not {'an integer' if kind_ is int else 'a number'}"
-                              ) from None
+            what = "an integer" if kind_ is int else "a number"
+            raise SourceError(f"source {url!r}: {key}={params[key]!r} is not {what}") from None
 
     if kind == "sim":
         return SimBackend(number("seed", cfg.seed), params)
@@ -408,7 +408,6 @@ class Capture:
         self._opened = False
         self._failures_in_row = 0
         self._retry_at = 0.0
-        self._asked_s = 0.0
         self._slot = _Slot()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -437,9 +436,9 @@ class Capture:
         SourceEnded when a finite source is exhausted.
         """
         deadline = time.monotonic() + timeout_s
-        self._asked_s = timeout_s  # for the FrameTimeout's text
         while True:
-            frame = self._wait_live(deadline) if self.backend.live else self._read_on_demand(deadline)
+            frame = (self._wait_live(deadline, timeout_s) if self.backend.live
+                     else self._read_on_demand(deadline, timeout_s))
             age_s = time.monotonic() - frame.t_capture
             if age_s <= self.cfg.max_frame_age_s:
                 self._last_seq = frame.seq
@@ -458,7 +457,7 @@ class Capture:
             self._thread = None
         self._close_backend()
 
-    def _wait_live(self, deadline: float) -> StereoFrame:
+    def _wait_live(self, deadline: float, timeout_s: float) -> StereoFrame:
         slot = self._slot
         with slot.cond:
             while True:
@@ -469,19 +468,19 @@ class Capture:
                     raise SourceEnded(slot.ended)
                 remaining = deadline - time.monotonic()
                 if remaining <= 0 or self._stop.is_set():
-                    raise FrameTimeout(f"{self.name}: no new frame for the last {self._timeout_text()}")
+                    raise FrameTimeout(f"{self.name}: no new frame for the last {self._timeout_text(timeout_s)}")
                 slot.cond.wait(min(remaining, 0.1))
 
-    def _read_on_demand(self, deadline: float) -> StereoFrame:
+    def _read_on_demand(self, deadline: float, timeout_s: float) -> StereoFrame:
         while True:
             frame = self._read_once(deadline)
             if frame is not None:
                 return frame
             if time.monotonic() >= deadline or self._stop.is_set():
-                raise FrameTimeout(f"{self.name}: no new frame for the last {self._timeout_text()}")
+                raise FrameTimeout(f"{self.name}: no new frame for the last {self._timeout_text(timeout_s)}")
 
-    def _timeout_text(self) -> str:
-        return (f"{self._asked_s:g} s, while retrying ({self.stats.read_failures} read failures, last: "
+    def _timeout_text(self, timeout_s: float) -> str:
+        return (f"{timeout_s:g} s, while retrying ({self.stats.read_failures} read failures, last: "
                 f"{self.stats.last_error or 'none'})")
 
     def _read_once(self, deadline: float) -> StereoFrame | None:
