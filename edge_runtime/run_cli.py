@@ -292,7 +292,8 @@ def print_summary(s: dict[str, Any]) -> None:
         f"p99 {fmt(s['e2e_ms']['p99'])}; pick cycle s p50 {fmt(s['cycle_s']['p50'])}",
         f"  frames: {s['frames']} processed, {s['dropped_frames']} dropped (superseded {cap.get('superseded', 0)}, "
         f"stale {cap.get('stale', 0)}, taken during a pick {c['frames_before_settle']}, timeouts "
-        f"{c['frame_timeouts']}); source read failures {cap.get('read_failures', 0)}, reopens "
+        f"{c['frame_timeouts']}); source read failures {cap.get('read_failures', 0)}, failed reopen tries "
+        f"{cap.get('open_failures', 0)}, reopens "
         f"{cap.get('reopens', 0)}, slow on-demand reads {cap.get('slow_reads', 0)}",
         f"  detections {c['detections']}, failed locates {c['failed_locates']}, low confidence {c['low_confidence']}, "
         f"straddling boxes {c['covered_dets']}, "
