@@ -32,7 +32,7 @@ import sys
 from pathlib import Path
 
 from edge_runtime.argtypes import int_in
-from edge_runtime.errors import ColdpickError, require
+from edge_runtime.errors import ColdpickError, read_text, require
 
 log = logging.getLogger("coldpick.bench")
 
@@ -119,9 +119,10 @@ def main(args: argparse.Namespace) -> int:
     if args.render is not None:
         if not args.render.is_file():
             raise BenchError(f"--render {args.render}: no such file")
+        text = read_text(args.render, "--render", BenchError)
         try:
-            result = json.loads(args.render.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            result = json.loads(text)
+        except json.JSONDecodeError as exc:
             raise BenchError(f"--render {args.render}: not a bench.json (not JSON: {exc})") from None
         if not isinstance(result, dict) or not {"headline", "loop"} <= result.keys():
             raise BenchError(f"--render {args.render}: not a bench.json written by `coldpick bench --report` "

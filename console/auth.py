@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from console.errors import ConsoleConfigError
+from edge_runtime.errors import read_text
 
 # scrypt cost: N=2**14, r=8, p=1 is the RFC 7914 interactive-login setting (about 16 MiB, ~50 ms here).
 SCRYPT_N, SCRYPT_R, SCRYPT_P = 2**14, 8, 1
@@ -60,10 +61,7 @@ def parse_hash(stored: str) -> tuple[int, int, int, bytes, bytes]:
 def load_users(path: str | Path) -> dict[str, str]:
     """Read `user:hash` lines (blank lines and # comments allowed); every error names the file and line."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConsoleConfigError(f"cannot read console users file {path}: {exc.strerror}") from None
+    text = read_text(path, "console users file", ConsoleConfigError)
     users: dict[str, str] = {}
     for lineno, line in enumerate(text.splitlines(), 1):
         line = line.strip()

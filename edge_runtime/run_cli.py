@@ -30,6 +30,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+from edge_runtime.argtypes import int_in
 from edge_runtime.config import Config, load_config, to_toml
 from edge_runtime.errors import ColdpickError
 from edge_runtime.loop import STAGES, TRUTH_MATCH_RADIUS_M, EdgeLoop, Perception, PickRecord
@@ -45,17 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--link", metavar="URL", help="MCU link: emu, serial:///dev/ttyACM0?baud=921600, a pyserial URL")
     parser.add_argument("--model", metavar="FILE", help="ONNX detector (default: the shipped models/weights/ one)")
     bound = parser.add_mutually_exclusive_group()
-    bound.add_argument("--frames", type=_positive, metavar="N", help="stop after N processed frames")
-    bound.add_argument("--picks", type=_positive, metavar="N", help="stop after N pick attempts (ok or failed)")
+    bound.add_argument("--frames", type=int_in(1), metavar="N", help="stop after N processed frames")
+    bound.add_argument("--picks", type=int_in(1), metavar="N", help="stop after N pick attempts (ok or failed)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
     parser.add_argument("--print-config", action="store_true", help="print the effective config as TOML and exit")
-
-
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return value
 
 
 def main(args: argparse.Namespace) -> int:
