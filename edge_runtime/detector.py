@@ -224,6 +224,11 @@ class Detector:
         so.inter_op_num_threads = 1
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # The pool's worker spins within a run (each op's start stays cheap) but blocks once run() returns:
+        # left spinning, it holds the second core through the frame's letterbox, locate and link write,
+        # where cv2's own thread and the MCU link's wake-ups need it (issue 9: letterbox 0.64 -> 0.43 ms,
+        # the link write 0.16-0.36 -> 0.07 ms; docs/notes/2026-12-22/probes/spin_between_runs.py).
+        so.add_session_config_entry("session.force_spinning_stop", "1")
         self.path = Path(path)
         self.session = _open_session(self.path, so)
         self.meta = ModelMeta.from_session(self.session, self.path)

@@ -186,3 +186,10 @@ def test_an_image_resized_already_is_taken_as_is_and_its_boxes_map_to_the_source
     np.testing.assert_array_equal(got, want)
     with pytest.raises(ValueError, match=r"a pre-resized image of a 1280x720 source must be 160x90, got 150x90"):
         det.detect(small[:, :150], source_hw=(720, 1280))
+
+
+def test_session_runs_on_the_asked_threads_and_stops_spinning_between_runs(exported):
+    so = Detector(exported["rich"], threads=2).session.get_session_options()
+    assert so.intra_op_num_threads == 2 and so.inter_op_num_threads == 1
+    # left spinning after run(), the pool's worker holds the second core through the frame's post-processing
+    assert so.get_session_config_entry("session.force_spinning_stop") == "1"
