@@ -478,6 +478,109 @@ done:
     return result;
 }
 
+/* ---- boxes back to source pixels, and how boxes lie to each other ---------------------------------------- */
+
+static PyObject *fp_to_source(PyObject *self, PyObject *args)
+{
+    PyObject *obj;
+    Py_ssize_t padx, pady, w, h;
+    double gx_d, gy_d;
+    int clip;
+    if (!PyArg_ParseTuple(args, "Onnddnnp:to_source", &obj, &padx, &pady, &gx_d, &gy_d, &w, &h, &clip))
+        return NULL;
+    Py_buffer v;
+    if (get_floats(obj, &v, 1, 2, "boxes") < 0)
+        return NULL;
+    PyObject *result = NULL;
+    if (v.shape[1] < 4)
+        PyErr_Format(PyExc_ValueError, "boxes must be (M, >= 4), got %zd columns", v.shape[1]);
+    else {
+        /* float32 throughout, as numpy runs the reference (Letterbox.boxes_to_source): x - pad, / gain, clip */
+        const float px = (float)padx, py = (float)pady, gx = (float)gx_d, gy = (float)gy_d, fw = (float)w,
+                    fh = (float)h;
+        float *b = (float *)v.buf;
+        for (Py_ssize_t i = 0; i < v.shape[0]; i++, b += v.shape[1])
+            for (int c = 0; c < 4; c++) {
+                float x = (b[c] - (c % 2 ? py : px)) / (c % 2 ? gy : gx), hi = c % 2 ? fh : fw;
+                b[c] = !clip || isnan(x) ? x : (x < 0.0f ? 0.0f : (x > hi ? hi : x));
+            }
+        result = Py_NewRef(Py_None);
+    }
+    PyBuffer_Release(&v);
+    return result;
+}
+
+/* numpy's minimum and maximum: a NaN on either side is the result (C's fmin/fmax would drop it). */
+static inline double np_min(double a, double b) { return isnan(a) ? a : (isnan(b) ? b : (a < b ? a : b)); }
+static inline double np_max(double a, double b) { return isnan(a) ? a : (isnan(b) ? b : (a > b ? a : b)); }
+
+static PyObject *fp_relations(PyObject *self, PyObject *args)
+{
+    PyObject *d_obj, *c_obj, *b_obj;
+    double max_covered, min_overlap;
+    if (!PyArg_ParseTuple(args, "OddOO:relations", &d_obj, &max_covered, &min_overlap, &c_obj, &b_obj))
+        return NULL;
+    Py_buffer dv, cv, bv;
+    if (get_floats(d_obj, &dv, 0, 2, "dets") < 0)
+        return NULL;
+    if (PyObject_GetBuffer(c_obj, &cv, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyBuffer_Release(&dv);
+        PyErr_SetString(PyExc_TypeError, "covered must be a writable float64 array");
+        return NULL;
+    }
+    if (PyObject_GetBuffer(b_obj, &bv, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyBuffer_Release(&dv);
+        PyBuffer_Release(&cv);
+        PyErr_SetString(PyExc_TypeError, "blocked must be a writable bool array");
+        return NULL;
+    }
+    PyObject *result = NULL;
+    Py_ssize_t m = dv.shape[0], k = dv.shape[1];
+    if (k < 5)
+        PyErr_Format(PyExc_ValueError, "dets must be (M, >= 5), got %zd columns", k);
+    else if (cv.ndim != 1 || cv.shape[0] != m || cv.itemsize != 8 || (cv.format && strcmp(cv.format, "d")))
+        PyErr_Format(PyExc_ValueError, "covered must be a (%zd,) float64 array", m);
+    else if (bv.ndim != 1 || bv.shape[0] != m || bv.itemsize != 1 || (bv.format && strcmp(bv.format, "?")))
+        PyErr_Format(PyExc_ValueError, "blocked must be a (%zd,) bool array", m);
+    else {
+        /* plan.covered_by_better, then plan.column_blocked over the boxes with covered <= max_covered, in
+         * double from float32 as the references convert them. */
+        const float *d = (const float *)dv.buf;
+        double *covered = (double *)cv.buf;
+        unsigned char *blocked = (unsigned char *)bv.buf;
+#define D(i, c) ((double)d[(i) * k + (c)])
+        for (Py_ssize_t i = 0; i < m; i++) {
+            double area = np_max(D(i, 2) - D(i, 0), 0.0) * np_max(D(i, 3) - D(i, 1), 0.0), inside = 0.0;
+            for (Py_ssize_t j = 0; j < m; j++) {
+                double iw = np_min(D(i, 2), D(j, 2)) - np_max(D(i, 0), D(j, 0));
+                double ih = np_min(D(i, 3), D(j, 3)) - np_max(D(i, 1), D(j, 1));
+                iw = isnan(iw) ? iw : (iw < 0 ? 0.0 : iw);
+                ih = isnan(ih) ? ih : (ih < 0 ? 0.0 : ih);
+                inside += iw * ih * (double)(D(j, 4) > D(i, 4));
+            }
+            covered[i] = np_min(inside / np_max(area, 1e-9), 1.0);
+        }
+        for (Py_ssize_t i = 0; i < m; i++) {
+            unsigned char any = 0;
+            for (Py_ssize_t j = 0; j < m && !any; j++) {
+                if (j == i || !(covered[j] <= max_covered))
+                    continue;
+                double overlap = np_min(D(i, 2), D(j, 2)) - np_max(D(i, 0), D(j, 0));
+                double narrower = np_min(D(i, 2) - D(i, 0), D(j, 2) - D(j, 0));
+                double cy = (D(j, 1) + D(j, 3)) / 2;
+                any = cy < D(i, 1) && overlap >= min_overlap * np_max(narrower, 1e-9);
+            }
+            blocked[i] = any;
+        }
+#undef D
+        result = Py_NewRef(Py_None);
+    }
+    PyBuffer_Release(&dv);
+    PyBuffer_Release(&cv);
+    PyBuffer_Release(&bv);
+    return result;
+}
+
 /* ---- module -------------------------------------------------------------------------------------------- */
 
 static PyMethodDef methods[] = {
@@ -490,6 +593,13 @@ static PyMethodDef methods[] = {
     {"coarse", fp_coarse, METH_VARARGS,
      "coarse(left, right, x0, y0, x1, y1, s, dmin, dmax) -> (d_px, ncc, runner_up): the NCC disparity search of "
      "the box (level px) over dmax..dmin; d_px at full resolution."},
+    {"to_source", fp_to_source, METH_VARARGS,
+     "to_source(boxes, pad_x, pad_y, gain_x, gain_y, w, h, clip): boxes (M, >= 4) float32 xyxy in place, from "
+     "model-input px to source px ((v - pad) / gain, clipped to [0, w] x [0, h])."},
+    {"relations", fp_relations, METH_VARARGS,
+     "relations(dets, max_covered, min_overlap, covered, blocked): dets (M, >= 5) float32 xyxy, conf; writes "
+     "covered (M,) float64 (plan.covered_by_better) and blocked (M,) bool (plan.column_blocked over the boxes "
+     "with covered <= max_covered)."},
     {NULL, NULL, 0, NULL},
 };
 

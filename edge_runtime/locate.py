@@ -159,6 +159,11 @@ class Locator:
         self._T_world_cam = calibration.T_world_cam
         up_rect = (self._T_world_cam[:3, :3] @ self._R_cam_rect).T @ np.array([0.0, 0.0, 1.0])  # world +Z
         self._geometry = RectGeometry(Q, up_rect)
+        # The same, as rows of Python floats, for _located_flat
+        self._Q_rows = [tuple(map(float, row)) for row in np.asarray(Q, np.float64)]
+        self._R_cam_rect_rows = [tuple(map(float, row)) for row in np.asarray(self._R_cam_rect, np.float64)]
+        self._R_world_cam_rows = [tuple(map(float, row)) for row in np.asarray(self._T_world_cam, np.float64)[:3, :3]]
+        self._t_world_cam = tuple(map(float, np.asarray(self._T_world_cam, np.float64)[:3, 3]))
         # Q maps (u, v, d, 1) to homogeneous XYZW: Z = Q[2,3] / (Q[3,2] d + Q[3,3]); invert for the d range.
         self.d_min_px = max(1.0, self.disparity_at(z_range_m[1]))
         self.d_max_px = self.disparity_at(z_range_m[0])
@@ -226,6 +231,53 @@ class Locator:
         return self._located([self._refine_box(pair, det[:4], coarse, bounded)], t0)
 
     def _located(self, matches: list[_Match], t0: float) -> Located:
+        if all(not mt.refined and (mt.reason != "ok" or mt.plane[1] == 0.0 and mt.plane[2] == 0.0) for mt in matches):
+            return self._located_flat(matches, t0)
+        return self._located_arrays(matches, t0)
+
+    def _located_flat(self, matches: list[_Match], t0: float) -> Located:
+        """_located_arrays for coarse matches (flat planes, none refined) in Python floats.
+
+        The face centre is then the box centre's point (face_centre's flat case): a handful of products a
+        box, where the arrays' two dozen small numpy calls, paid cold right after inference, were 0.2 ms of
+        the loop's frame. tests/edge_runtime/test_locate.py holds the two to the same result.
+        """
+        q0, q1, q2, q3 = self._Q_rows
+        r0, r1, r2 = self._R_cam_rect_rows
+        w0, w1, w2 = self._R_world_cam_rows
+        tx, ty, tz = self._t_world_cam
+        nan = math.nan
+        cam, world, disparity, conf, faces, ok, reasons = [], [], [], [], [], [], []
+        for mt in matches:
+            reason, c = mt.reason, float(mt.confidence)
+            if reason == "ok" and c < self.coarse_min_confidence:
+                reason = "low-confidence"
+            reasons.append(reason)
+            conf.append(c)
+            ok.append(reason == "ok")
+            if reason != "ok":
+                cam.append((nan, nan, nan))
+                world.append((nan, nan, nan))
+                disparity.append(nan)
+                faces.append((nan, nan, nan, nan))
+                continue
+            x0, y0, x1, y1 = (float(v) for v in mt.face)
+            u, v, d = (x0 + x1) / 2, (y0 + y1) / 2, float(mt.plane[0])
+            w = q3[0] * u + q3[1] * v + q3[2] * d + q3[3]
+            px, py, pz = ((q[0] * u + q[1] * v + q[2] * d + q[3]) / w for q in (q0, q1, q2))
+            cx, cy, cz = (r[0] * px + r[1] * py + r[2] * pz for r in (r0, r1, r2))
+            cam.append((cx, cy, cz))
+            world.append(tuple(g[0] * cx + g[1] * cy + g[2] * cz + t for g, t in ((w0, tx), (w1, ty), (w2, tz))))
+            disparity.append(d)
+            faces.append((x0, y0, x1, y1))
+        m = len(matches)
+        return Located(np.array(cam, np.float64).reshape(m, 3), np.array(world, np.float64).reshape(m, 3),
+                       np.array(conf, np.float64), np.array(ok, bool), np.array(disparity, np.float64),
+                       tuple(reasons), (time.monotonic() - t0) * 1e3, self.method,
+                       np.array(faces, np.float64).reshape(m, 4), np.zeros(m, bool))
+
+    def _located_arrays(self, matches: list[_Match], t0: float) -> Located:
+        """The Located of any matches (refined, or with sloped planes), in arrays."""
         m = len(matches)
         plane = np.array([mt.plane for mt in matches], np.float64).reshape(m, 3)
         conf = np.array([mt.confidence for mt in matches], np.float64)

@@ -32,8 +32,8 @@ from edge_runtime.rectify import RectifiedPair
 from edge_runtime.config import Config
 from edge_runtime.errors import ColdpickError
 from edge_runtime.plan import (
-    Choice, EnvelopeError, McuNotReady, NoTarget, PickOutcome, Picker, StopRequested, Target, choose_target,
-    column_blocked, covered_by_better,
+    Choice, EnvelopeError, McuNotReady, NoTarget, PickOutcome, Picker, StopRequested, Target, box_relations,
+    choose_target,
 )
 from firmware_protocol.errors import (CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed,
                                       ProtocolError)
@@ -146,10 +146,10 @@ def plan_frame(seen: Seen, tool_world_m: np.ndarray, config: Config, skipped_wor
     seen.refine, the chosen carton is refined and the choice made again (plan.choose_target).
     """
     planner = config.planner
-    own = covered_by_better(seen.dets) <= planner.max_covered_frac
+    covered, blocked = box_relations(seen.dets, planner.max_covered_frac)
+    own = covered <= planner.max_covered_frac
     choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok & own, tool_world_m, planner, config.workspace,
-                           list(skipped_world_m), refine=refine, blocked=column_blocked(seen.dets, own),
-                           refined=seen.refined)
+                           list(skipped_world_m), refine=refine, blocked=blocked, refined=seen.refined)
     choice.covered = int((seen.ok & ~own).sum())
     return choice
 

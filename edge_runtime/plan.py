@@ -39,6 +39,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from edge_runtime import fastpath
 from edge_runtime.config import PlannerConfig, WorkspaceConfig
 from edge_runtime.errors import ColdpickError
 from firmware_protocol.errors import CommandFailed, LinkError, LinkTimeout, MotionFailed
@@ -133,6 +134,25 @@ def column_blocked(boxes_px: np.ndarray, on_stack: np.ndarray | None = None, min
     above = (cy[None, :] < y0[:, None]) & (overlap >= min_overlap * np.maximum(narrower, 1e-9))  # [i, j]: j above i
     above &= on_stack[None, :] & ~np.eye(m, dtype=bool)
     return above.any(axis=1)
+
+
+def box_relations(dets: np.ndarray, max_covered_frac: float, min_overlap: float = 0.25,
+                  fast: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """covered_by_better(dets) (M,) and column_blocked(dets, covered <= max_covered_frac, min_overlap) (M,) bool.
+
+    What plan_frame asks of a frame's boxes, in one call of the compiled kernel where it is built
+    (edge_runtime.fastpath: fast=None takes it, False the two numpy functions above, which define it). On the
+    2-core box the numpy pair cost 0.11 ms a frame, about 20 small-array calls each paid cold after inference.
+    """
+    kernels = fastpath.use(fast)
+    d = np.asarray(dets)
+    if kernels is None or d.dtype != np.float32 or d.ndim != 2 or d.shape[1] < 5:  # (the detector's are float32)
+        covered = covered_by_better(dets)
+        return covered, column_blocked(dets, covered <= max_covered_frac, min_overlap)
+    covered, blocked = np.empty(len(d), np.float64), np.empty(len(d), bool)
+    kernels.relations(np.ascontiguousarray(d, np.float32), float(max_covered_frac), float(min_overlap), covered,
+                      blocked)
+    return covered, blocked
 
 
 def choose_target(

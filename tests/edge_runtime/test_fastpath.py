@@ -159,3 +159,64 @@ def test_a_read_only_blob_is_refused():
     blob.flags.writeable = False
     with pytest.raises(TypeError, match="writable float32"):
         K.planes(np.zeros((4, 4, 3), np.uint8), blob, 0, 0)
+
+
+def _random_boxes(rng, m, w=1280, h=720):
+    """(m, 6) float32 boxes as NMS gives them: corners inside and a little outside the image, conf, class."""
+    x0, y0 = rng.uniform(-40, w, m), rng.uniform(-40, h, m)
+    bw, bh = rng.uniform(0, 300, m), rng.uniform(0, 250, m)
+    return np.column_stack([x0, y0, x0 + bw, y0 + bh, rng.uniform(0.25, 1, m), np.zeros(m)]).astype(np.float32)
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+@pytest.mark.parametrize("clip", [True, False])
+def test_boxes_back_to_source_px_equal_the_numpy_steps_bit_for_bit(clip):
+    from edge_runtime.letterbox import Letterbox
+
+    rng = np.random.default_rng(7)
+    for lb in (Letterbox((720, 1280), (384, 640), (0.5, 0.5), (0, 12)),
+               Letterbox((1242, 2208), (416, 416), (416 / 2208, 234 / 1242), (0, 91))):
+        boxes = _random_boxes(rng, 50, 640, 384)
+        boxes[3, 0], boxes[4, 2] = np.nan, np.inf  # carried through as numpy does
+        fast, ref = lb.boxes_to_source(boxes, clip, fast=True), lb.boxes_to_source(boxes, clip, fast=False)
+        assert fast.dtype == ref.dtype == np.float32 and fast.shape == ref.shape == (50, 6)
+        np.testing.assert_array_equal(fast, ref)
+        assert lb.boxes_to_source(boxes[:0], clip, fast=True).shape == (0, 6)
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_box_relations_equal_covered_by_better_and_column_blocked():
+    from edge_runtime.plan import box_relations, column_blocked, covered_by_better
+
+    rng = np.random.default_rng(11)
+    for m in (0, 1, 2, 5, 12, 40, 120):
+        for trial in range(5):
+            dets = _random_boxes(rng, m)
+            if m > 4 and trial % 2:
+                dets[m // 2, :4] = dets[0, :4] + [30, 5, -30, -5]  # a box inside another one
+                dets[1, 1] = dets[0, 3] + 1  # one right below another one
+            covered, blocked = box_relations(dets, 0.9, fast=True)
+            want_covered = covered_by_better(dets)
+            np.testing.assert_allclose(covered, want_covered, rtol=1e-12, atol=1e-15)
+            np.testing.assert_array_equal(blocked, column_blocked(dets, want_covered <= 0.9))
+            ref_covered, ref_blocked = box_relations(dets, 0.9, fast=False)
+            np.testing.assert_array_equal(ref_covered, want_covered)
+            np.testing.assert_array_equal(ref_blocked, blocked)
+    # float64 boxes (not the detector's) take the reference: the kernel reads float32
+    dets = _random_boxes(rng, 8).astype(np.float64) + 1e-9
+    np.testing.assert_array_equal(box_relations(dets, 0.9)[0], covered_by_better(dets))
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+@pytest.mark.parametrize("call, match", [
+    (lambda: K.to_source(np.zeros((3, 3), np.float32), 0, 0, 1.0, 1.0, 10, 10, True), "\\(M, >= 4\\)"),
+    (lambda: K.to_source(np.zeros((3, 6), np.float64), 0, 0, 1.0, 1.0, 10, 10, True), "boxes must be a 2-d float32"),
+    (lambda: K.relations(np.zeros((3, 4), np.float32), 0.9, 0.25, np.zeros(3), np.zeros(3, bool)), "\\(M, >= 5\\)"),
+    (lambda: K.relations(np.zeros((3, 6), np.float32), 0.9, 0.25, np.zeros(2), np.zeros(3, bool)),
+     "covered must be a \\(3,\\) float64"),
+    (lambda: K.relations(np.zeros((3, 6), np.float32), 0.9, 0.25, np.zeros(3), np.zeros(3, np.uint8)),
+     "blocked must be a \\(3,\\) bool"),
+])
+def test_bad_box_arguments_raise_an_error_that_names_them(call, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        call()

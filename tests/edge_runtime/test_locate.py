@@ -535,3 +535,38 @@ def test_the_coarse_search_on_the_half_size_pair_agrees_with_the_full_resolution
         assert pair.right_half.remapped_px > 0
         n += int(both.sum())
     assert n >= 15
+
+
+def test_the_coarse_result_in_python_floats_equals_the_array_formulas():
+    """Located of a coarse pass comes from _located_flat (scalar maths); _located_arrays, which serves refined
+    and sloped faces, must give the same on it: every field, to rounding, on sim scenes of the distorted rig
+    (a rectification that is not the identity, and some boxes not located)."""
+    import time
+
+    rig = sim_rig("distorted")
+    cal = sim_calibration(rig)
+    rectifier, locator = Rectifier(cal), Locator(cal, min_confidence=0.7, coarse_min_confidence=0.4)
+    reasons = set()
+    for seed in (1001, 1004, 2011):
+        sample = synthesize(rig, seed, SceneConfig(distance_m=(1.0, 2.5)), Conditions.preset("cold"))
+        left, right = rectifier.rectify(sample.left, sample.right)
+        boxes = [t.left.xyxy_px for t in sample.truth if not t.left.ignore]
+        boxes += [(-5, 10, 80, 90), (600, 300, 603, 302)]  # cut off, too small
+        from edge_runtime.locate import _Pair
+
+        pair = _Pair(left, right)
+        matches = [locator._coarse_box(pair, b) for b in _dets(boxes)[:, :4].tolist()]
+        flat, arrays = locator._located_flat(matches, time.monotonic()), locator._located_arrays(matches, time.monotonic())
+        assert flat.reason == arrays.reason and flat.method == arrays.method
+        for name in ("xyz_cam_m", "xyz_world_m", "confidence", "disparity_px", "face_xyxy_px"):
+            np.testing.assert_allclose(getattr(flat, name), getattr(arrays, name), rtol=1e-12, atol=1e-12,
+                                       err_msg=name)
+        np.testing.assert_array_equal(flat.ok, arrays.ok)
+        np.testing.assert_array_equal(flat.refined, arrays.refined)
+        assert flat.xyz_world_m.shape == (len(boxes), 3) and flat.ok.dtype == bool
+        reasons |= set(flat.reason)
+        # and locate(refine=False) takes the flat path
+        assert locator.locate(left, right, _dets(boxes), refine=False).reason == flat.reason
+    assert {"ok", "cut-off", "too-small"} <= reasons
+    empty = locator._located_flat([], time.monotonic())
+    assert empty.xyz_world_m.shape == (0, 3) and empty.face_xyxy_px.shape == (0, 4)
