@@ -1,6 +1,6 @@
 /* edge_runtime._fastpath: the loop's per-frame work around inference, compiled.
  *
- * Three kernels, each the compiled twin of a numpy/OpenCV reference that stays in the Python modules (and is
+ * Five kernels, each the compiled twin of a numpy/OpenCV reference that stays in the Python modules (and is
  * what the tests compare against, tests/edge_runtime/test_fastpath.py):
  *
  *   planes(src, blob, top, left)
@@ -15,6 +15,13 @@
  *       then the normalized cross-correlation (cv2.TM_CCOEFF_NORMED) of the template along the right eye's
  *       rows over the disparities dmax .. dmin, its best peak (parabolic sub-sample, returned in full-res
  *       px) and the best other local peak. Reference: locate._coarse_scores.
+ *   to_source(boxes, pad_x, pad_y, gain_x, gain_y, w, h, clip)
+ *       boxes from model-input px back to the source image's, in place, in float32 as numpy does it.
+ *       Reference: letterbox.Letterbox.boxes_to_source.
+ *   relations(dets, max_covered, min_overlap, covered, blocked)
+ *       how a frame's boxes lie to each other: the share of each inside more confident ones, and whether
+ *       another (not mostly covered) box lies above it in its column. Reference: plan.covered_by_better and
+ *       plan.column_blocked (plan.box_relations calls one or the other).
  *
  * Arguments are anything with the buffer protocol (numpy arrays); images may have any row stride (a view of
  * one half of a side-by-side frame) but their pixels must be packed (pixel stride 3, channel stride 1).

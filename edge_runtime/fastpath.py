@@ -2,7 +2,8 @@
 the numpy/OpenCV reference each module keeps.
 
 The kernels are the letterbox into the model's input blob (letterbox.BlobWriter), the yolov5 decode and NMS
-(nms.non_max_suppression) and the coarse stereo search of each box (locate.Locator). The reference code is
+(nms.non_max_suppression), the boxes back to source pixels (letterbox.Letterbox.boxes_to_source), the coarse
+stereo search of each box (locate.Locator) and how the boxes lie to each other (plan.box_relations). The reference code is
 the definition; the compiled twin does the same work in one pass each, without the per-call overhead of a
 dozen numpy and OpenCV calls on small arrays, which on the 2-core box was most of what the loop cost beyond
 inference. tests/edge_runtime/test_fastpath.py holds each pair to the same results.

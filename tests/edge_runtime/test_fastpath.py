@@ -3,7 +3,8 @@
 The letterbox's planes and the NMS are compared on both implementations in test_letterbox.py and
 test_nms.py. Here: the coarse stereo search on sim scenes (the kernel's grey is not rounded to whole levels
 as the reference's cv2 resize and cvtColor are, so the two agree to within a small fraction of a level pixel,
-not bit for bit), the whole coarse pass's reasons, the errors on bad arguments, and the switch.
+not bit for bit), the whole coarse pass's reasons, the boxes back to source px (bit for bit) and the box
+relations (to rounding), the errors on bad arguments, and the switch.
 """
 
 import os
