@@ -208,24 +208,34 @@ def choose_target(
 def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, workspace: WorkspaceConfig,
             skipped_world_m, prefer: list[int] = (), blocked: np.ndarray | None = None,
             refined: np.ndarray | None = None) -> Choice:
-    """choose_target on fixed positions; within the top row, the cartons in `prefer` (refined) go first."""
-    xyz_world_m = np.asarray(xyz_world_m, dtype=np.float64).reshape(-1, 3)
-    confidence = np.asarray(confidence, dtype=np.float64).reshape(-1)
-    ok = np.asarray(ok, dtype=bool).reshape(-1)
-    choice = Choice(target=None, candidates=len(xyz_world_m))
-    good = ok & np.isfinite(xyz_world_m).all(axis=1)
-    bar = planner.min_confidence if refined is None else \
-        np.where(refined, planner.min_confidence, planner.min_coarse_confidence)
-    sure = good & (confidence >= bar)
-    choice.low_confidence = int((good & ~sure).sum())
-    if not sure.any():
+    """choose_target on fixed positions; within the top row, the cartons in `prefer` (refined) go first.
+
+    In Python floats over the frame's few boxes: it runs on every frame right after inference, where the
+    two dozen small numpy calls it once made, each paid cold, took 0.25 ms (the probe
+    docs/notes/2026-12-22/probes/choose_equivalence.py held the two to the same choices).
+    """
+    xyz = np.asarray(xyz_world_m, dtype=np.float64).reshape(-1, 3)
+    m = len(xyz)
+    faces = xyz.tolist()
+    conf = np.asarray(confidence, dtype=np.float64).reshape(m).tolist()
+    oks = np.asarray(ok, dtype=bool).reshape(m).tolist()
+    exact = None if refined is None else np.asarray(refined, dtype=bool).reshape(m).tolist()
+    held = None if blocked is None else np.asarray(blocked, dtype=bool).reshape(m).tolist()
+    choice = Choice(target=None, candidates=m)
+    good = [oks[i] and math.isfinite(faces[i][0]) and math.isfinite(faces[i][1]) and math.isfinite(faces[i][2])
+            for i in range(m)]
+    sure = [good[i] and conf[i] >= (planner.min_confidence if exact is None or exact[i]
+                                    else planner.min_coarse_confidence) for i in range(m)]
+    choice.low_confidence = sum(g and not s for g, s in zip(good, sure))
+    if not any(sure):
         return choice
     # The travel plane sits a standoff in front of the nearest face seen, so sideways moves clear the stack.
-    travel_y_m = max(float(xyz_world_m[good, 1].min()) - planner.standoff_m, workspace.y_m[0])
+    travel_y_m = max(min(faces[i][1] for i in range(m) if good[i]) - planner.standoff_m, workspace.y_m[0])
     pickable = []
-    faces = xyz_world_m.tolist()  # Python floats: this runs on every frame, right after inference
-    for i in np.flatnonzero(sure).tolist():
-        if blocked is not None and blocked[i]:
+    for i in range(m):
+        if not sure[i]:
+            continue
+        if held is not None and held[i]:
             choice.blocked += 1
             continue
         x, y, z = face = faces[i]
@@ -240,21 +250,19 @@ def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, w
         pickable.append(i)
     if not pickable:
         return choice
-    idx = np.array(pickable)
-    top_z = xyz_world_m[idx, 2].max()
-    row = idx[xyz_world_m[idx, 2] >= top_z - planner.row_tolerance_m]
-    preferred = np.array([i for i in row if i in prefer], dtype=int)
-    row = preferred if len(preferred) else row
-    dist = np.linalg.norm(xyz_world_m[row] - np.asarray(tool_world_m, dtype=np.float64), axis=1)
-    best = int(row[int(np.argmin(dist))])
-    face = xyz_world_m[best].copy()
+    top_z = max(faces[i][2] for i in pickable)
+    row = [i for i in pickable if faces[i][2] >= top_z - planner.row_tolerance_m]
+    row = [i for i in row if i in prefer] or row
+    tool = np.asarray(tool_world_m, dtype=np.float64).reshape(3).tolist()
+    best = min(row, key=lambda i: math.dist(faces[i], tool))  # the first of equals, as np.argmin
+    face = xyz[best].copy()
     choice.target = Target(
         index=best,
         face_world_m=face,
         standoff_world_m=face - np.array([0.0, planner.standoff_m, 0.0]),
         contact_world_m=face + np.array([0.0, planner.press_m, 0.0]),
-        travel_y_m=min(travel_y_m, float(face[1]) - planner.standoff_m),
-        confidence=float(confidence[best]),
+        travel_y_m=min(travel_y_m, faces[best][1] - planner.standoff_m),
+        confidence=conf[best],
     )
     return choice
 
