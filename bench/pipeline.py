@@ -153,6 +153,10 @@ class Run:
     moves: int = 0
     refused: int = 0  # commands the MCU refused (counted, never hidden)
     overlap: bool = False
+    # With paired_bare: after each frame (outside its spans), one bare `session.run` of the loop's own session
+    # on the frame's input blob: the floor, sampled at the same moments as the frames it is the floor of.
+    bare_ms: list[float] = field(default_factory=list)
+    bare_cpu_ms: list[float] = field(default_factory=list)
 
     @property
     def frames(self) -> int:
@@ -174,6 +178,8 @@ class Run:
         self.refine_ms += other.refine_ms
         self.moves += other.moves
         self.refused += other.refused
+        self.bare_ms += other.bare_ms
+        self.bare_cpu_ms += other.bare_cpu_ms
 
     @property
     def fps(self) -> float:
@@ -261,8 +267,28 @@ def _wait_motion(stages: Stages, seq: int | None) -> float:
     return time.monotonic() - t0
 
 
-def run_frames(stages: Stages, capture: Capture, n_frames: int, overlap: bool = False) -> Run:
-    """Process n_frames frames one after another (or with capture+rectify in a second thread)."""
+def _bare(stages: Stages, run: Run) -> float:
+    """One bare inference of the loop's session on the input blob of the frame just run; its wall seconds."""
+    detector = stages.perception.detector
+    c0, t0 = time.process_time(), time.monotonic()
+    detector.infer(detector.input_blob)
+    t1 = time.monotonic()
+    run.bare_ms.append((t1 - t0) * 1e3)
+    run.bare_cpu_ms.append((time.process_time() - c0) * 1e3)
+    return t1 - t0
+
+
+def run_frames(stages: Stages, capture: Capture, n_frames: int, overlap: bool = False,
+               paired_bare: bool = False) -> Run:
+    """Process n_frames frames one after another (or with capture+rectify in a second thread).
+
+    paired_bare: after each frame, one bare inference (Run.bare_ms; outside every span and the FPS), so
+    the floor is sampled at the same moments as the frames: on a VM whose speed drifts by a third within
+    minutes, blocks of bare inference between blocks of frames gave overhead ratios 1.09-1.17 for one build.
+    (Not with overlap, whose second thread would run beside it.)
+    """
+    if overlap and paired_bare:
+        raise BenchError("paired bare inference needs the sequential loop (overlap=False)")
     run = Run(overlap=overlap)
     if overlap:
         return _run_overlapped(stages, capture, n_frames, run)
@@ -273,6 +299,8 @@ def run_frames(stages: Stages, capture: Capture, n_frames: int, overlap: bool = 
         seq = _rest(stages, pair, ms, run)
         _record(run, ms, t_start)
         untimed += _wait_motion(stages, seq)
+        if paired_bare:
+            untimed += _bare(stages, run)
     run.wall_s = time.monotonic() - t_begin - untimed
     return run
 

@@ -129,9 +129,12 @@ def _model_row(path: Path, threads: int, images: list[np.ndarray], n: int, warmu
 
 
 def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: int | None = None,
-             between=None, rounds: int = 1) -> dict:
+             between=None, rounds: int = 1, paired_bare: bool = False) -> dict:
     """The loop's stages on `model`: warm-up frames, then timed frames in `rounds` blocks with `between()`
-    called after each (so a peer measured there sees the same machine load); per-stage and e2e stats."""
+    called after each (so a peer measured there sees the same machine load); per-stage and e2e stats.
+
+    paired_bare: a bare inference of the loop's own session after every frame (pipeline.run_frames), the
+    floor the overhead ratio divides by: "bare_infer_ms" (and its samples, "samples_ms"["bare"])."""
     stages = build_stages(model, opts.threads, opts.calibration)
     capture = replay_capture(frames)
     n = n or opts.frames
@@ -139,7 +142,8 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
         run_frames(stages, capture, opts.warmup, overlap=overlap)
         run = Run(overlap=overlap)
         for i in range(rounds):
-            run.extend(run_frames(stages, capture, n * (i + 1) // rounds - n * i // rounds, overlap=overlap))
+            run.extend(run_frames(stages, capture, n * (i + 1) // rounds - n * i // rounds, overlap=overlap,
+                                  paired_bare=paired_bare))
             if between is not None:
                 between()
     finally:
@@ -152,7 +156,9 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
         "stage_ms": {s: stats(run.stage_ms[s]) for s in STAGES},
         "cpu_ms": {s: stats(v) for s, v in run.cpu_ms.items()} if not overlap else {},
         "samples_ms": {"e2e": [round(v, 3) for v in run.e2e_ms],
-                       **{s: [round(v, 3) for v in run.stage_ms[s]] for s in STAGES}},
+                       **{s: [round(v, 3) for v in run.stage_ms[s]] for s in STAGES},
+                       **({"bare": [round(v, 3) for v in run.bare_ms]} if run.bare_ms else {})},
+        **({"bare_infer_ms": stats(run.bare_ms), "bare_cpu_ms": stats(run.bare_cpu_ms)} if run.bare_ms else {}),
         "detections_per_frame": round(run.detections / max(1, run.frames), 2),
         "located_per_frame": round(run.located / max(1, run.frames), 2),
         "refined_per_frame": round(run.refined / max(1, run.frames), 2),
@@ -164,8 +170,9 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
 
 def calibrated_loop(opts: BenchOptions) -> dict:
     """The loop on frames of the distorted sim rig (barrel distortion, toe-in: what a ZED 2i's raw frames need)
-    with the rig's exact calibration, so rectify does real work, as on the edge box; with bare inference and a
-    whole-pair remap (Rectifier.rectify, what the loop avoids) timed between its rounds."""
+    with the rig's exact calibration, so rectify does real work, as on the edge box; with a bare inference after
+    each frame (the ratio's floor), and a whole-pair remap (Rectifier.rectify, what the loop avoids) timed
+    between its rounds."""
     from calib.sim_rig import sim_calibration, sim_rig
     from edge_runtime.rectify import Rectifier
 
@@ -176,7 +183,6 @@ def calibrated_loop(opts: BenchOptions) -> dict:
     whole: list[float] = []
 
     def between() -> None:
-        bare.run(opts.peer_frames // ROUNDS + 1)
         for f in frames[:4]:  # right after an inference, as the loop would remap
             t = time.monotonic()
             rectifier.rectify(*split_side_by_side(f.side_by_side))
@@ -186,9 +192,9 @@ def calibrated_loop(opts: BenchOptions) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         path = calibration.save(Path(tmp) / "distorted_sim_calib.json")
         cal_opts = dataclasses.replace(opts, calibration=path)
-        loop = loop_run(opts.model, frames, cal_opts, n=max(20, opts.frames // 2), between=between, rounds=ROUNDS)
+        loop = loop_run(opts.model, frames, cal_opts, n=max(20, opts.frames // 2), between=between, rounds=ROUNDS,
+                        paired_bare=True)
     loop["rig"] = "distorted"
-    loop["bare_infer_ms"] = stats(bare.ms)
     loop["rectify_whole_ms"] = stats(whole)
     loop["overhead_ratio"] = round(loop["e2e_ms"]["p50"] / loop["bare_infer_ms"]["p50"], 3)
     return loop
@@ -250,14 +256,14 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
     result["sgemm_gflops"] = floor.sgemm_gflops()
     sgemm = result["sgemm_gflops"]["best"]
 
-    progress(f"loop on {opts.model.name}: {opts.frames} frames in {ROUNDS} rounds, bare inference between")
+    progress(f"loop on {opts.model.name}: {opts.frames} frames, each followed by a bare inference")
     bare = peers.BareOrt(opts.model, lefts, opts.threads, opts.warmup)
+    gap_s = float(np.median(bare.run(20))) / 1e3  # the wake-up floor's gap: one inference
     with floor.PtyPing() as wake:
-        def between() -> None:  # after each loop round: bare inference, then the wake-up floor, a gap of one
-            bare.run(opts.peer_frames // ROUNDS + 1)
-            wake.ping(float(np.median(bare.ms)) / 1e3, WAKE_PINGS // ROUNDS)
+        def between() -> None:  # after each loop round: the wake-up floor
+            wake.ping(gap_s, WAKE_PINGS // ROUNDS)
 
-        loop = loop_run(opts.model, frames, opts, between=between, rounds=ROUNDS)
+        loop = loop_run(opts.model, frames, opts, between=between, rounds=ROUNDS, paired_bare=True)
         result["wake_floor"] = wake.summary()
     result["loop"] = loop
     if opts.calibrated:
@@ -271,13 +277,13 @@ def run_bench(opts: BenchOptions, progress=lambda msg: None) -> dict[str, Any]:
     ours = peers.detections_per_image(
         lambda img: bare.detector.detect(img, conf_thres=0.25, iou_thres=0.45)[0], lefts)
     peer_ms = {
-        "bare_ort": (bare.ms, ours),  # bare.cpu_ms: its CPU time, for the load-robust ratio below
+        "bare_ort": (loop["samples_ms"]["bare"], ours),  # paired with the loop's frames (pipeline.run_frames)
         "opencv_dnn": _or_error(lambda: peers.opencv_dnn(opts.model, lefts, opts.peer_frames, opts.warmup,
                                                          opts.threads)),
         "naive": peers.naive(opts.model, lefts, opts.peer_frames, opts.warmup),
     }
     result["peers"] = _peer_table(peer_ms, loop)
-    result["peers"]["bare_ort"]["cpu_ms"] = stats(bare.cpu_ms)
+    result["peers"]["bare_ort"]["cpu_ms"] = loop["bare_cpu_ms"]
     result["shipped"] = _model_row(opts.model, opts.threads, lefts, opts.variant_frames, opts.warmup, sgemm)
 
     models = cache_models(opts)

@@ -240,6 +240,11 @@ class Detector:
                  self.meta.variant, self.meta.scale, self.meta.precision, *self.meta.imgsz_hw, self.meta.nc,
                  threads, " (bare yolov5 metadata)" if self.meta.bare else "")
 
+    @property
+    def input_blob(self) -> np.ndarray:
+        """The (1, 3, H, W) float32 input the last detect() letterboxed its image into (what it ran)."""
+        return self._writer.blob
+
     def infer(self, blob: np.ndarray) -> np.ndarray:
         """(1, 3, H, W) float32 -> raw (1, N, 5+nc)."""
         return self.session.run(None, {self.input_name: blob})[0]

@@ -80,10 +80,15 @@ class MessageSpec:
     fields: tuple[Field, ...]
     doc: str
     struct: struct.Struct = field(init=False, repr=False, compare=False)
+    # The field names in payload order and each one's (min, max): what build() checks a message against.
+    names: tuple[str, ...] = field(init=False, repr=False, compare=False)
+    bounds: tuple[tuple[int, int], ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         layout = "<" + "".join(FORMATS[f.fmt][0] for f in self.fields)
         object.__setattr__(self, "struct", struct.Struct(layout))
+        object.__setattr__(self, "names", tuple(f.name for f in self.fields))
+        object.__setattr__(self, "bounds", tuple(f.bounds for f in self.fields))
 
     @property
     def payload_size(self) -> int:
@@ -220,22 +225,20 @@ def crc32(data: bytes) -> int:
 
 
 def cobs_encode(data: bytes) -> bytes:
-    """Consistent Overhead Byte Stuffing: the result holds no 0x00."""
+    """Consistent Overhead Byte Stuffing: the result holds no 0x00.
+
+    Each run of non-zero bytes becomes (its length + 1, the run); a run of 254 is sent whole as (0xFF, run)
+    with no zero after it, so a longer run is cut into 254-byte blocks and what is left. (By runs, not
+    byte by byte: the host encodes every command right after inference, where a per-byte loop is slow.)
+    """
     out = bytearray()
-    block = bytearray()
-    for byte in data:
-        if byte == 0:
-            out.append(len(block) + 1)
-            out += block
-            block.clear()
-        else:
-            block.append(byte)
-            if len(block) == 254:
-                out.append(255)
-                out += block
-                block.clear()
-    out.append(len(block) + 1)
-    out += block
+    for run in bytes(data).split(b"\x00"):
+        while len(run) >= 254:
+            out.append(255)
+            out += run[:254]
+            run = run[254:]
+        out.append(len(run) + 1)
+        out += run
     return bytes(out)
 
 
@@ -298,16 +301,15 @@ def build(name: str, seq: int = 0, **values: int) -> Message:
         raise EncodeError(f"unknown message {name!r}; known: {', '.join(BY_NAME)}")
     if not 0 <= seq <= 0xFF:
         raise EncodeError(f"{name}: seq {seq} outside 0..255")
-    expected = [f.name for f in spec.fields]
-    if set(values) != set(expected):
+    expected = spec.names
+    if len(values) != len(expected) or not all(k in values for k in expected):
         missing = [k for k in expected if k not in values]
         extra = [k for k in values if k not in expected]
-        raise EncodeError(f"{name}: fields wrong (missing {missing}, unexpected {extra}); expected {expected}")
-    for f in spec.fields:
-        v = values[f.name]
-        lo, hi = f.bounds
+        raise EncodeError(f"{name}: fields wrong (missing {missing}, unexpected {extra}); expected {list(expected)}")
+    for key, (lo, hi) in zip(expected, spec.bounds):
+        v = values[key]
         if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
-            raise EncodeError(f"{name}.{f.name} = {v!r}: expected an int in {lo}..{hi}")
+            raise EncodeError(f"{name}.{key} = {v!r}: expected an int in {lo}..{hi}")
     return Message(name, seq, {k: values[k] for k in expected})
 
 
@@ -322,7 +324,8 @@ def encode_frame(seq: int, msg_id: int, payload: bytes) -> bytes:
 def encode(msg: Message) -> bytes:
     """The wire bytes of a message, delimiter included."""
     spec = msg.spec
-    payload = spec.struct.pack(*(msg.values[f.name] for f in spec.fields))
+    values = msg.values
+    payload = spec.struct.pack(*[values[k] for k in spec.names])
     return encode_frame(msg.seq, spec.msg_id, payload)
 
 
@@ -338,8 +341,7 @@ def decode(frame: Frame) -> Message:
         raise DecodeError(f"unknown message id 0x{frame.msg_id:02X} (seq {frame.seq})")
     if len(frame.payload) != spec.payload_size:
         raise DecodeError(f"{spec.name}: payload is {len(frame.payload)} bytes, expected {spec.payload_size}")
-    raw = spec.struct.unpack(frame.payload)
-    return Message(spec.name, frame.seq, {f.name: v for f, v in zip(spec.fields, raw)})
+    return Message(spec.name, frame.seq, dict(zip(spec.names, spec.struct.unpack(frame.payload))))
 
 
 def parse_body(body: bytes) -> Frame | None:

@@ -548,6 +548,12 @@ class HostLink:
                 return
             if not data:
                 continue
+            try:  # the rest of a frame that came in with its first byte: parsed in this pass, not the next
+                waiting = self.port.in_waiting
+                if waiting:
+                    data += self.port.read(waiting)
+            except (serial.SerialException, OSError, TypeError):
+                pass  # the next read reports it
             messages = self._parser.feed(data)
             c = self._parser.counters()
             with self._cond:

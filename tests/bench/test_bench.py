@@ -60,9 +60,10 @@ def test_json_headline_is_the_last_line(tiny_run):
     assert all(p["p50"] > 0 and p["ratio"] > 0 for p in head["peers"].values())
     assert head["fps"] > 0 and head["rss_mb"] > 50 and head["first_command_s"] > 0
     assert 0 < head["wake_floor"]["after_gap_write_ms"] < head["wake_floor"]["after_gap_rtt_ms"]
-    # A frame does at least the work of one inference, but ORT's idle worker spins through a run of bare
-    # inferences (process CPU up to 2x wall on 2 threads) and less through a frame's other stages: on this tiny
-    # model a fresh-clone CI run gave 0.715 (the frame's refine, once inside the span, had hidden that).
+    # A frame does at least the work of one inference, but process CPU per inference counts both of ORT's
+    # threads however busy, and on this tiny model the other stages are mostly single-threaded: a fresh-clone
+    # CI run gave 0.715 (while ORT's worker still spun between runs; the frame's refine, once inside the span,
+    # had hidden that).
     assert head["cpu_overhead_ratio"] >= 0.4
     # The loop again with real remaps (the distorted sim rig, its calibration): the lazy rectify stage against
     # remapping both eyes whole.
@@ -204,6 +205,13 @@ def test_the_emulator_runs_as_its_own_process_and_stops_with_the_stages(cache):
         assert proc is not None and proc.poll() is None and stages.link.emulator is None  # not in this process
         run = run_frames(stages, replay_capture(render_frames(1, 1)), 3)
         assert run.frames == 3 and stages.link.stats.commands > 0 and stages.link.stats.timeouts == 0
+        assert run.bare_ms == []
+        # The floor, paired: one bare inference of the loop's own session after each frame, outside its spans
+        paired = run_frames(stages, replay_capture(render_frames(1, 1)), 3, paired_bare=True)
+        assert len(paired.bare_ms) == len(paired.bare_cpu_ms) == paired.frames == 3
+        assert all(b > 0 for b in paired.bare_ms) and paired.wall_s < sum(paired.e2e_ms) / 1e3 + 0.5
+        with pytest.raises(BenchError, match="paired bare inference needs the sequential loop"):
+            run_frames(stages, replay_capture(render_frames(1, 1)), 1, overlap=True, paired_bare=True)
     finally:
         stages.close()
     assert proc.wait(timeout=5) is not None and stages.emulator is None

@@ -43,6 +43,34 @@ def test_cobs_round_trip(data):
     assert b"\x00" not in encoded and codec.cobs_decode(encoded) == data
 
 
+def _cobs_bytewise(data: bytes) -> bytes:
+    """The byte-at-a-time COBS the codec first had (and the golden vectors were made with)."""
+    out, block = bytearray(), bytearray()
+    for byte in data:
+        if byte == 0:
+            out += bytes([len(block) + 1]) + block
+            block.clear()
+        else:
+            block.append(byte)
+            if len(block) == 254:
+                out += b"\xff" + block
+                block.clear()
+    return bytes(out + bytes([len(block) + 1]) + block)
+
+
+@given(st.lists(st.one_of(st.binary(max_size=8), st.integers(250, 520).map(lambda n: b"\x07" * n),
+                          st.just(b"\x00")), max_size=6).map(b"".join))
+def test_cobs_encode_by_runs_gives_the_bytewise_encoding(data):
+    # runs of 253, 254, 255 and 508 non-zero bytes, at the end or before a zero, are where the two could part
+    assert codec.cobs_encode(data) == _cobs_bytewise(data)
+
+
+@pytest.mark.parametrize("n", [253, 254, 255, 508, 509])
+def test_cobs_encode_cuts_long_runs_as_the_bytewise_encoding(n):
+    for data in (b"\x05" * n, b"\x05" * n + b"\x00", b"\x00" + b"\x05" * n + b"\x00\x01"):
+        assert codec.cobs_encode(data) == _cobs_bytewise(data) and codec.cobs_decode(codec.cobs_encode(data)) == data
+
+
 def test_build_rejects_misuse_with_the_field_named():
     with pytest.raises(EncodeError, match="unknown message 'MOVE'"):
         codec.build("MOVE", 1)
