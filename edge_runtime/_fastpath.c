@@ -1,6 +1,6 @@
 /* edge_runtime._fastpath: the loop's per-frame work around inference, compiled.
  *
- * Five kernels, each the compiled twin of a numpy/OpenCV reference that stays in the Python modules (and is
+ * Five kernels (the coarse search also in batches), each the compiled twin of a numpy/OpenCV reference that stays in the Python modules (and is
  * what the tests compare against, tests/edge_runtime/test_fastpath.py):
  *
  *   planes(src, blob, top, left)
@@ -14,7 +14,8 @@
  *       the coarse stereo search of one box (level px, scale s): both eyes made grey and box-averaged by s,
  *       then the normalized cross-correlation (cv2.TM_CCOEFF_NORMED) of the template along the right eye's
  *       rows over the disparities dmax .. dmin, its best peak (parabolic sub-sample, returned in full-res
- *       px) and the best other local peak. Reference: locate._coarse_scores.
+ *       px) and the best other local peak. Reference: locate._coarse_scores. coarse_many(searches) runs a
+ *       frame's searches in one call.
  *   to_source(boxes, pad_x, pad_y, gain_x, gain_y, w, h, clip)
  *       boxes from model-input px back to the source image's, in place, in float32 as numpy does it.
  *       Reference: letterbox.Letterbox.boxes_to_source.
@@ -412,49 +413,52 @@ static float parabola(const float *sc, Py_ssize_t n, Py_ssize_t k)
     return 0.0f;
 }
 
-static PyObject *fp_coarse(PyObject *self, PyObject *args)
-{
-    PyObject *l_obj, *r_obj;
+/* One coarse search: its arguments (checked by search_fits), then its result. */
+typedef struct {
+    Image L, R;
     Py_ssize_t x0, y0, x1, y1, dmin, dmax;
     int s;
-    if (!PyArg_ParseTuple(args, "OOnnnninn:coarse", &l_obj, &r_obj, &x0, &y0, &x1, &y1, &s, &dmin, &dmax))
-        return NULL;
-    Py_buffer lv, rv;
-    Image L, R;
-    if (get_image(l_obj, &lv, &L, "left") < 0)
-        return NULL;
-    if (get_image(r_obj, &rv, &R, "right") < 0) {
-        PyBuffer_Release(&lv);
-        return NULL;
-    }
-    PyObject *result = NULL;
-    float *buf = NULL;
-    double *dbuf = NULL;
-    /* Checked with comparisons only (no product or difference that a huge argument could overflow); after
-     * them every size below is bounded by the image's. */
-    if (s < 1 || s > 64 || dmin < 0 || dmax < dmin || x0 < dmax || x1 <= x0 || x1 > L.w / s || y0 < 0 ||
-        y1 <= y0 || y1 > L.h / s || L.h != R.h || L.w != R.w) {
-        PyErr_Format(PyExc_ValueError, "coarse search box (%zd, %zd, %zd, %zd) at scale %d over disparities "
-                     "%zd..%zd does not fit the %zdx%zd pair", x0, y0, x1, y1, s, dmin, dmax, L.h, L.w);
-        goto done;
-    }
-    Py_ssize_t th = y1 - y0, tw = x1 - x0, n = dmax - dmin + 1, sw = tw + PADDED(n) - 1;
+    double d, c1, c2;
+    int no_memory;
+} Search;
+
+/* Checked with comparisons only (no product or difference that a huge argument could overflow); after them
+ * every size run_search computes is bounded by the image's. */
+static int search_fits(const Search *q)
+{
+    const Image *L = &q->L, *R = &q->R;
+    return !(q->s < 1 || q->s > 64 || q->dmin < 0 || q->dmax < q->dmin || q->x0 < q->dmax || q->x1 <= q->x0 ||
+             q->x1 > L->w / q->s || q->y0 < 0 || q->y1 <= q->y0 || q->y1 > L->h / q->s || L->h != R->h ||
+             L->w != R->w);
+}
+
+static void search_misfit(const Search *q, const char *what)
+{
+    PyErr_Format(PyExc_ValueError, "%scoarse search box (%zd, %zd, %zd, %zd) at scale %d over disparities "
+                 "%zd..%zd does not fit the %zdx%zd pair", what, q->x0, q->y0, q->x1, q->y1, q->s, q->dmin,
+                 q->dmax, q->L.h, q->L.w);
+}
+
+/* The search itself. No Python API (it runs without the GIL). */
+static void run_search(Search *q)
+{
+    const int s = q->s;
+    Py_ssize_t th = q->y1 - q->y0, tw = q->x1 - q->x0, n = q->dmax - q->dmin + 1, sw = tw + PADDED(n) - 1;
     /* floats: T, S, scores and row (sw each at most), the grey scratch (sw * s); then 3 * sw * s u16 */
-    buf = PyMem_Malloc((th * tw + th * sw + 2 * sw + sw * s) * sizeof(float) + 3 * sw * s * sizeof(unsigned short));
-    dbuf = PyMem_Malloc((n + 2 * sw) * sizeof(double));
+    float *buf = PyMem_RawMalloc((th * tw + th * sw + 2 * sw + sw * s) * sizeof(float) +
+                                 3 * sw * s * sizeof(unsigned short));
+    double *dbuf = PyMem_RawMalloc((n + 2 * sw) * sizeof(double));
     if (!buf || !dbuf) {
-        PyErr_NoMemory();
+        q->no_memory = 1;
         goto done;
     }
     float *T = buf, *S = T + th * tw, *scores = S + th * sw, *row = scores + sw, *grey = row + sw;
     unsigned short *sums = (unsigned short *)(grey + sw * s);
-    Py_BEGIN_ALLOW_THREADS
-    block_grey(&L, y0 * s, x0 * s, th, tw, tw, s, grey, sums, T);
-    block_grey(&R, y0 * s, (x0 - dmax) * s, th, tw + n - 1, sw, s, grey, sums, S);
+    block_grey(&q->L, q->y0 * s, q->x0 * s, th, tw, tw, s, grey, sums, T);
+    block_grey(&q->R, q->y0 * s, (q->x0 - q->dmax) * s, th, tw + n - 1, sw, s, grey, sums, S);
     for (Py_ssize_t y = 0; y < th; y++) /* the padding columns: offsets computed and dropped, over zeros */
         memset(S + y * sw + tw + n - 1, 0, (sw - (tw + n - 1)) * sizeof(float));
     ncc_scores(T, th, tw, S, sw, n, scores, row, dbuf, dbuf + n, dbuf + n + sw);
-    Py_END_ALLOW_THREADS
     /* As locate._coarse_scores: the best peak, and the best other local maximum (not within 2 of it). */
     Py_ssize_t k = 0;
     for (Py_ssize_t i = 1; i < n; i++)
@@ -475,13 +479,100 @@ static PyObject *fp_coarse(PyObject *self, PyObject *args)
             lo = scores[i] < lo ? scores[i] : lo;
         c2 = lo;
     }
-    double d = ((double)dmax - ((double)k + parabola(scores, n, k))) * s;
-    result = Py_BuildValue("ddd", d, (double)c1, (double)c2);
+    q->d = ((double)q->dmax - ((double)k + parabola(scores, n, k))) * s;
+    q->c1 = c1;
+    q->c2 = c2;
 done:
-    PyMem_Free(buf);
-    PyMem_Free(dbuf);
+    PyMem_RawFree(buf);
+    PyMem_RawFree(dbuf);
+}
+
+static PyObject *fp_coarse(PyObject *self, PyObject *args)
+{
+    PyObject *l_obj, *r_obj;
+    Search q = {0};
+    if (!PyArg_ParseTuple(args, "OOnnnninn:coarse", &l_obj, &r_obj, &q.x0, &q.y0, &q.x1, &q.y1, &q.s, &q.dmin,
+                          &q.dmax))
+        return NULL;
+    Py_buffer lv, rv;
+    if (get_image(l_obj, &lv, &q.L, "left") < 0)
+        return NULL;
+    if (get_image(r_obj, &rv, &q.R, "right") < 0) {
+        PyBuffer_Release(&lv);
+        return NULL;
+    }
+    PyObject *result = NULL;
+    if (!search_fits(&q))
+        search_misfit(&q, "");
+    else {
+        Py_BEGIN_ALLOW_THREADS
+        run_search(&q);
+        Py_END_ALLOW_THREADS
+        result = q.no_memory ? PyErr_NoMemory() : Py_BuildValue("ddd", q.d, q.c1, q.c2);
+    }
     PyBuffer_Release(&lv);
     PyBuffer_Release(&rv);
+    return result;
+}
+
+static PyObject *fp_coarse_many(PyObject *self, PyObject *args)
+{
+    PyObject *list;
+    if (!PyArg_ParseTuple(args, "O:coarse_many", &list))
+        return NULL;
+    PyObject *seq = PySequence_Fast(list, "searches must be a list of (left, right, x0, y0, x1, y1, s, dmin, dmax)");
+    if (!seq)
+        return NULL;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq), held = 0;
+    PyObject *result = NULL;
+    Search *q = PyMem_Calloc(n ? n : 1, sizeof(Search));
+    Py_buffer *views = PyMem_Calloc(n ? 2 * n : 1, sizeof(Py_buffer));
+    if (!q || !views) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *l_obj, *r_obj, *item = PySequence_Fast_GET_ITEM(seq, i);
+        Search *qi = q + i;
+        if (!PyTuple_Check(item)) {
+            PyErr_Format(PyExc_TypeError, "search %zd must be a (left, right, x0, y0, x1, y1, s, dmin, dmax) tuple", i);
+            goto done;
+        }
+        if (!PyArg_ParseTuple(item, "OOnnnninn:coarse_many", &l_obj, &r_obj, &qi->x0, &qi->y0, &qi->x1, &qi->y1,
+                              &qi->s, &qi->dmin, &qi->dmax))
+            goto done;
+        if (get_image(l_obj, views + 2 * held, &qi->L, "left") < 0)
+            goto done;
+        if (get_image(r_obj, views + 2 * held + 1, &qi->R, "right") < 0) {
+            PyBuffer_Release(views + 2 * held);
+            goto done;
+        }
+        held++;
+        if (!search_fits(qi)) {
+            char what[40];
+            snprintf(what, sizeof what, "search %zd: ", i);
+            search_misfit(qi, what);
+            goto done;
+        }
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++)
+        run_search(q + i);
+    Py_END_ALLOW_THREADS
+    result = PyList_New(n);
+    for (Py_ssize_t i = 0; result && i < n; i++) {
+        PyObject *t = q[i].no_memory ? PyErr_NoMemory() : Py_BuildValue("ddd", q[i].d, q[i].c1, q[i].c2);
+        if (!t)
+            Py_CLEAR(result);
+        else
+            PyList_SET_ITEM(result, i, t);
+    }
+done:
+    for (Py_ssize_t i = 0; i < 2 * held; i++)
+        PyBuffer_Release(views + i);
+    PyMem_Free(q);
+    PyMem_Free(views);
+    Py_DECREF(seq);
     return result;
 }
 
@@ -600,6 +691,9 @@ static PyMethodDef methods[] = {
     {"coarse", fp_coarse, METH_VARARGS,
      "coarse(left, right, x0, y0, x1, y1, s, dmin, dmax) -> (d_px, ncc, runner_up): the NCC disparity search of "
      "the box (level px) over dmax..dmin; d_px at full resolution."},
+    {"coarse_many", fp_coarse_many, METH_VARARGS,
+     "coarse_many(searches) -> [(d_px, ncc, runner_up), ...]: coarse() of each (left, right, x0, y0, x1, y1, s, "
+     "dmin, dmax) tuple, in one call."},
     {"to_source", fp_to_source, METH_VARARGS,
      "to_source(boxes, pad_x, pad_y, gain_x, gain_y, w, h, clip): boxes (M, >= 4) float32 xyxy in place, from "
      "model-input px to source px ((v - pad) / gain, clipped to [0, w] x [0, h])."},

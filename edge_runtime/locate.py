@@ -195,7 +195,7 @@ class Locator:
         if self.method == "box":
             # Python floats, not numpy rows: the coarse pass is per-box scalar work right after inference,
             # where every numpy scalar call is paid cold.
-            matches = [self._coarse_box(pair, box) for box in dets[:, :4].tolist()]
+            matches = self._coarse_boxes(pair, dets[:, :4].tolist())
             if refine:
                 d = np.array([mt.plane[0] for mt in matches])
                 matches = [self._refine_box(pair, dets[i, :4], matches[i],
@@ -352,18 +352,55 @@ class Locator:
 
     def _coarse_box(self, pair: "_Pair", xyxy) -> _Match:
         """The coarse match of one box's inner part: a plane (d, 0, 0), the coarse confidence, the reason."""
+        face, why, inner = self._coarse_region(pair, xyxy)
+        if why != "ok":
+            return _Match(_NO_PLANE, 0.0, why, face)
+        return self._coarse_match(pair, inner, face)
+
+    def _coarse_boxes(self, pair: "_Pair", boxes: list) -> list[_Match]:
+        """_coarse_box of each box; with the compiled kernels, the frame's searches run in one call
+        (coarse_many), after every box's arguments are made and what they read is rectified.
+
+        (On two threads, the odd searches on a second one made per call, the 5 searches of a sim frame took
+        95-160 us against 155-162 on one, and the loop's locate stage 0.63 against 0.55 ms: no gain.)"""
+        if self._kernels is None:
+            return [self._coarse_box(pair, box) for box in boxes]
+        matches: list[_Match | None] = []
+        waiting: list[tuple[int, np.ndarray, float]] = []
+        searches = []
+        for i, box in enumerate(boxes):
+            face, why, inner = self._coarse_region(pair, box)
+            call = self._coarse_call(pair, inner) if why == "ok" else None
+            if why != "ok":
+                matches.append(_Match(_NO_PLANE, 0.0, why, face))
+            elif call is None or call[1] is None:  # no disparity range; or grey eyes: the reference's search
+                matches.append(self._match_from(None if call is None else self._scored(*_coarse_scores(pair, *call[0])),
+                                                face))
+            else:
+                matches.append(None)
+                searches.append(call[0])
+                waiting.append((i, face, call[1]))
+        if searches:
+            for (i, face, factor), (d, c1, c2) in zip(waiting, self._kernels.coarse_many(searches)):
+                matches[i] = self._match_from(self._scored(d * factor, c1, c2), face)
+        return matches
+
+    def _coarse_region(self, pair: "_Pair", xyxy) -> tuple[np.ndarray, str, tuple | None]:
+        """A box as the coarse pass takes it: (the box as an array, "ok" or why it cannot be located, the inner
+        part its search matches)."""
         h, w = pair.shape
         face = np.asarray(xyxy, np.float64)
         why = self._check_box(xyxy, w, h)
         inner = self._inner(xyxy, self.inner_frac, w, h) if why == "ok" else None
         if why == "ok" and inner is None:
             why = "too-small"
-        if why != "ok":
-            return _Match(_NO_PLANE, 0.0, why, face)
-        return self._coarse_match(pair, inner, face)
+        return face, why, inner
 
     def _coarse_match(self, pair: "_Pair", region, face) -> _Match:
-        coarse = self._coarse(pair, region)
+        return self._match_from(self._coarse(pair, region), face)
+
+    def _match_from(self, coarse: tuple[float, float, float] | None, face) -> _Match:
+        """The coarse _Match of a search's (disparity, NCC, distinctiveness), or of None (no disparity range)."""
         if coarse is None:
             return _Match(_NO_PLANE, 0.0, "out-of-range", face)
         d, ncc, distinct = coarse
@@ -733,6 +770,26 @@ class Locator:
         downscaled by 2**level, so nothing is computed for the rest of the image. The compiled kernel
         (edge_runtime.fastpath) does the whole search in one call; `_coarse_scores` is its reference.
         """
+        call = self._coarse_call(pair, box)
+        if call is None:
+            return None
+        args, factor = call
+        if factor is None:
+            return self._scored(*_coarse_scores(pair, *args))
+        d, c1, c2 = self._kernels.coarse(*args)
+        return self._scored(d * factor, c1, c2)
+
+    @staticmethod
+    def _scored(d: float, c1: float, c2: float) -> tuple[float, float, float]:
+        """(disparity, best NCC, runner-up NCC) -> (disparity, best NCC, distinctiveness)."""
+        # Distinct when the runner-up is clearly lower; a repeated carton scores (nearly) the same.
+        distinct = min(max((c1 - max(c2, 0.0)) / 0.15, 0.0), 1.0) if c1 > 0 else 0.0
+        return d, c1, distinct
+
+    def _coarse_call(self, pair: "_Pair", box) -> tuple[tuple, float | None] | None:
+        """What the coarse search of a box runs, having rectified what it reads: None when the disparity range
+        is empty; else (the kernel's arguments, the factor its disparity is scaled by), or, where the
+        kernels are not used, (_coarse_scores's arguments after the pair, None)."""
         h, w = pair.shape
         level = self._level(box)
         s = 2 ** level
@@ -748,17 +805,12 @@ class Locator:
         if self._kernels is not None and pair.half is not None and s >= 2:
             hs = s // 2  # the half-size pair: the same level grid, half the averaging
             pair.half[1].ensure(ty0 * hs, ty1 * hs, (tx0 - dmax) * hs, (tx1 - dmin) * hs)
-            d, c1, c2 = self._kernels.coarse(pair.half[0], pair.half[1].image, tx0, ty0, tx1, ty1, hs, dmin, dmax)
-            d *= 2.0
-        elif self._kernels is not None and pair.images[0].ndim == 3:
+            return (pair.half[0], pair.half[1].image, tx0, ty0, tx1, ty1, hs, dmin, dmax), 2.0
+        if self._kernels is not None and pair.images[0].ndim == 3:
             pair.need(0, ty0 * s, ty1 * s, tx0 * s, tx1 * s)  # what the kernel reads of each eye
             pair.need(1, ty0 * s, ty1 * s, (tx0 - dmax) * s, (tx1 - dmin) * s)
-            d, c1, c2 = self._kernels.coarse(*pair.images, tx0, ty0, tx1, ty1, s, dmin, dmax)
-        else:
-            d, c1, c2 = _coarse_scores(pair, tx0, ty0, tx1, ty1, s, dmin, dmax)
-        # Distinct when the runner-up is clearly lower; a repeated carton scores (nearly) the same.
-        distinct = min(max((c1 - max(c2, 0.0)) / 0.15, 0.0), 1.0) if c1 > 0 else 0.0
-        return d, c1, distinct
+            return (*pair.images, tx0, ty0, tx1, ty1, s, dmin, dmax), 1.0
+        return (tx0, ty0, tx1, ty1, s, dmin, dmax), None
 
     # --- dense ----------------------------------------------------------------------------------
 

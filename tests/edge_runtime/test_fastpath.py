@@ -221,3 +221,32 @@ def test_box_relations_equal_covered_by_better_and_column_blocked():
 def test_bad_box_arguments_raise_an_error_that_names_them(call, match):
     with pytest.raises((ValueError, TypeError), match=match):
         call()
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_coarse_many_gives_what_each_search_gives_alone(scenes):
+    locator = Locator(CAL)
+    for left, right, boxes in scenes:
+        pair = _Pair(left, right)
+        searches = [(left, right, *args) for args in _searches(locator, pair, boxes)]
+        assert len(searches) >= 2
+        alone = [K.coarse(*search) for search in searches]
+        assert K.coarse_many(searches) == alone
+        assert K.coarse_many(searches[:1]) == alone[:1] and K.coarse_many([]) == []
+        # and the coarse pass that batches them equals the box-by-box one
+        batched = locator._coarse_boxes(pair, boxes[:, :4].tolist())
+        one_by_one = [locator._coarse_box(pair, box) for box in boxes[:, :4].tolist()]
+        assert [(m.plane, m.confidence, m.reason) for m in batched] == [(m.plane, m.confidence, m.reason)
+                                                                       for m in one_by_one]
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_coarse_many_names_the_search_that_is_wrong():
+    img = np.zeros((64, 64, 3), np.uint8)
+    good = (img, img, 20, 2, 30, 10, 1, 1, 10)
+    with pytest.raises(ValueError, match="search 1: coarse search box \\(5, 2, 30, 10\\).*does not fit the 64x64"):
+        K.coarse_many([good, (img, img, 5, 2, 30, 10, 1, 1, 10)])
+    with pytest.raises(TypeError, match="search 0 must be a"):
+        K.coarse_many([[img, img, 20, 2, 30, 10, 1, 1, 10]])
+    with pytest.raises(ValueError, match="left must be an \\(H, W, 3\\) uint8"):
+        K.coarse_many([good, (img[..., 0], img, 20, 2, 30, 10, 1, 1, 10)])

@@ -489,6 +489,9 @@ def test_every_pixel_the_coarse_kernel_reads_is_remapped_first():
             checked.append((left.shape[0], s))
             return kernels.coarse(left, right, x0, y0, x1, y1, s, dmin, dmax)
 
+        def coarse_many(self, searches):  # the coarse pass's batch: checked when it runs
+            return [self.coarse(*search) for search in searches]
+
     locator._kernels = Checking()
     dets = _dets([b for b in boxes if b is not None])
     locator.locate(lazy.left, lazy.right, dets, refine=False)
