@@ -295,6 +295,7 @@ HOT static void grey_row(const unsigned short *restrict p, Py_ssize_t n, float w
  * The block's s rows are summed first, channel by channel (exact in 16 bits: coarse() takes s <= 64), so
  * the grey is computed once per block row rather than once per source row. g (w * s floats) and v
  * (3 * w * s) are scratch. */
+#define PREFETCH_ROWS 2
 HOT static void block_grey(const Image *im, Py_ssize_t r0, Py_ssize_t c0, Py_ssize_t h, Py_ssize_t w,
                            Py_ssize_t pitch, int s, float *restrict g, unsigned short *restrict v,
                            float *restrict out)
@@ -304,6 +305,13 @@ HOT static void block_grey(const Image *im, Py_ssize_t r0, Py_ssize_t c0, Py_ssi
     for (Py_ssize_t y = 0; y < h; y++) {
         float *restrict o = out + y * pitch;
         const unsigned char *restrict row = im->data + (r0 + y * s) * im->row + 3 * c0;
+        /* The source rows of the block row PREFETCH_ROWS on, asked for now (the first ones at the start):
+         * each row is a short run that the hardware prefetcher would catch up with only half way, and after
+         * an inference they are out of the core's caches. */
+        for (Py_ssize_t ahead = y ? PREFETCH_ROWS : 1; ahead <= PREFETCH_ROWS && y + ahead < h; ahead++)
+            for (int dy = 0; dy < s; dy++)
+                for (Py_ssize_t i = 0; i < n; i += 64)
+                    __builtin_prefetch(row + (ahead * s + dy) * im->row + i);
         for (Py_ssize_t i = 0; i < n; i++)
             v[i] = row[i];
         for (int dy = 1; dy < s; dy++) {
