@@ -14,8 +14,10 @@ Events (MOTION_DONE, FAULT, BOOT, and the link's own RESET, LINK_LOST, LINK_REST
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import secrets
+import select
 import threading
 import time
 from collections import deque
@@ -24,6 +26,11 @@ from typing import Callable
 from urllib.parse import parse_qs, urlsplit
 
 import serial
+
+try:
+    from serial.serialposix import Serial as _PosixSerial
+except ImportError:  # not a posix system: every port goes through pyserial's own read and write
+    _PosixSerial = ()
 
 from firmware_protocol import codec
 from firmware_protocol.codec import FLAG, Message
@@ -35,6 +42,7 @@ from firmware_protocol.errors import (
 log = logging.getLogger("coldpick.link")
 
 READ_TIMEOUT_S = 0.02
+WRITE_TIMEOUT_S = 1.0
 RECENT_FRAMES = 64  # kept each way and dumped, decoded, when a command fails
 EVENT_QUEUE_SIZE = 1000
 KNOWN_STATUS_MAX_AGE_S = 0.25  # 2.5 MCU heartbeat periods: one lost heartbeat does not force a round trip
@@ -522,7 +530,7 @@ class HostLink:
                     if msg.spec.kind != "heartbeat":
                         self._recent.append((time.monotonic(), "tx", msg))
             try:
-                self.port.write(wire)
+                self._port_write(wire)
                 self.last_write_s = time.monotonic()
             except (serial.SerialException, OSError) as exc:
                 with self._cond:
@@ -533,10 +541,47 @@ class HostLink:
         log.warning("%s; last frames:\n  %s", why, "\n  ".join(self.recent_frames()) or "(none)")
 
     # ---- internals: receiving -------------------------------------------------------------------
+    def _read_some(self) -> bytes:
+        """What has arrived (b"" after READ_TIMEOUT_S of nothing). On a posix serial device (a tty or the
+        emulator's pty): select and one os.read of everything waiting, as pyserial's read does it but without
+        reading the first byte alone (read(1), then in_waiting, then the rest: two passes a frame)."""
+        fd = self.port.fd if isinstance(self.port, _PosixSerial) else None
+        if fd is None:
+            data = self.port.read(max(1, self.port.in_waiting))
+            waiting = self.port.in_waiting if data else 0  # the rest of a frame that came with its first byte
+            return data + self.port.read(waiting) if waiting else data
+        if not select.select([fd], [], [], READ_TIMEOUT_S)[0]:
+            return b""
+        try:
+            data = os.read(fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        if not data:  # pyserial's words for it
+            raise serial.SerialException("device reports readiness to read but returned no data "
+                                         "(device disconnected or multiple access on port?)")
+        return data
+
+    def _port_write(self, wire: bytes) -> None:
+        """All of wire to the port; on a posix serial device by os.write, waiting for room only when it is
+        full (pyserial's write waits for writability after every write, a select a frame), up to 1 s."""
+        fd = self.port.fd if isinstance(self.port, _PosixSerial) else None
+        if fd is None:
+            self.port.write(wire)
+            return
+        view, deadline = memoryview(wire), None
+        while view:
+            try:
+                view = view[os.write(fd, view):]
+            except BlockingIOError:
+                deadline = deadline or time.monotonic() + WRITE_TIMEOUT_S
+                left = deadline - time.monotonic()
+                if left <= 0 or not select.select([], [fd], [], left)[1]:
+                    raise serial.SerialTimeoutException(f"write timeout ({WRITE_TIMEOUT_S:g} s)") from None
+
     def _reader(self) -> None:
         while not self._stop.is_set():
             try:
-                data = self.port.read(max(1, self.port.in_waiting))
+                data = self._read_some()
             except (serial.SerialException, OSError, TypeError) as exc:
                 if self._stop.is_set():
                     return
@@ -548,12 +593,6 @@ class HostLink:
                 return
             if not data:
                 continue
-            try:  # the rest of a frame that came in with its first byte: parsed in this pass, not the next
-                waiting = self.port.in_waiting
-                if waiting:
-                    data += self.port.read(waiting)
-            except (serial.SerialException, OSError, TypeError):
-                pass  # the next read reports it
             messages = self._parser.feed(data)
             c = self._parser.counters()
             with self._cond:
@@ -792,7 +831,8 @@ def open_link(url: str, *, emulator_options: EmulatorOptions | None = None, hand
         raise LinkError(f"unknown link URL {url!r}; use emu, serial:///dev/ttyACM0?baud=921600, a device path, or "
                         f"a pyserial URL ({', '.join(s + '://' for s in PYSERIAL_SCHEMES)})")
     try:
-        port = serial.serial_for_url(port_url, baudrate=baudrate, timeout=READ_TIMEOUT_S, write_timeout=1.0)
+        port = serial.serial_for_url(port_url, baudrate=baudrate, timeout=READ_TIMEOUT_S,
+                                     write_timeout=WRITE_TIMEOUT_S)
     except (serial.SerialException, ValueError) as exc:
         if emulator is not None:
             emulator.close()

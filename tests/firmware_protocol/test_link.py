@@ -376,3 +376,40 @@ def test_the_closing_log_line_names_every_fault_counter_that_moved():
     assert "crc_errors 2" in line and "timeouts 1" in line and "retransmits" not in line
     assert line.endswith("RTT p50/p99 1.00/3.00 ms over 2 replies")
     assert "no faults" in LinkStats(commands=1).line()
+
+
+def test_a_write_to_a_port_nobody_reads_fails_with_a_timeout_not_a_hang(no_leaks):
+    """The host writes a posix serial device with os.write itself: with the other end never reading, the pty's
+    buffer fills, and the write gives up after its 1 s (a LinkError naming the port), as pyserial's would."""
+    import tty
+
+    import serial
+
+    from firmware_protocol.link import HostLink
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = serial.Serial(os.ttyname(slave), timeout=0.02, write_timeout=1.0)
+    link = HostLink(port, heartbeat_period_s=3600)
+    try:
+        wire = codec.pack("GET_STATUS", 1)
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match=r"write to '/dev/pts/\d+' failed: write timeout \(1 s\)"):
+            for _ in range(100_000):  # a pty holds some kilobytes
+                link._write(wire, None)
+        assert 0.9 < time.monotonic() - t0 < 5 and link.stats.io_errors == 1
+        # what went out before is what the other end reads, byte for byte
+        got = b""
+        while chunk := _read_nonblocking(master):
+            got += chunk
+        assert got and got == wire * (len(got) // len(wire)) + wire[:len(got) % len(wire)]
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
+
+
+def _read_nonblocking(fd):
+    import select
+
+    return os.read(fd, 65536) if select.select([fd], [], [], 0.05)[0] else b""
