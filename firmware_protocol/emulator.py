@@ -184,6 +184,10 @@ class Emulator:
                     self.rx_bytes += len(data)
                     for frame in self.parser.feed(self.rx_noise.apply(data)):
                         out += self.mcu.handle_frame(frame)
+                    if out:  # the replies go out before the mechanics' tick, as a real MCU answers first
+                        self._schedule(out)
+                        self._flush()
+                        out = []
                 out += self.mcu.tick()
                 self._schedule(out)
                 self._flush()
