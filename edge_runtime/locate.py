@@ -798,8 +798,8 @@ class Locator:
         if tx1 - tx0 < 4 or ty1 - ty0 < 4:
             s = 1
             tx0, ty0, tx1, ty1 = box
-        dmin = int(np.floor(self.d_min_px / s))
-        dmax = min(int(np.ceil(self.d_max_px / s)), tx0)  # the right image has no pixels further left
+        dmin = math.floor(self.d_min_px / s)  # (math, not numpy: Python floats, a numpy call each paid cold)
+        dmax = min(math.ceil(self.d_max_px / s), tx0)  # the right image has no pixels further left
         if dmax - dmin < 2:
             return None
         if self._kernels is not None and pair.half is not None and s >= 2:
