@@ -559,7 +559,8 @@ def test_the_coarse_result_in_python_floats_equals_the_array_formulas():
 
         pair = _Pair(left, right)
         matches = [locator._coarse_box(pair, b) for b in _dets(boxes)[:, :4].tolist()]
-        flat, arrays = locator._located_flat(matches, time.monotonic()), locator._located_arrays(matches, time.monotonic())
+        t0 = time.monotonic()
+        flat, arrays = locator._located_flat(matches, t0), locator._located_arrays(matches, t0)
         assert flat.reason == arrays.reason and flat.method == arrays.method
         for name in ("xyz_cam_m", "xyz_world_m", "confidence", "disparity_px", "face_xyxy_px"):
             np.testing.assert_allclose(getattr(flat, name), getattr(arrays, name), rtol=1e-12, atol=1e-12,
