@@ -196,6 +196,7 @@ class LinkStats:
 
 REPLY_FOR = {"HELLO": "HELLO_REPLY", "GET_STATUS": "STATUS"}  # every other command is answered by ACK
 MOTIONS = ("HOME", "MOVE_TO")  # acknowledged at the start; MOTION_DONE reports the end
+MOTION_IDS = frozenset(codec.BY_NAME[m].msg_id for m in MOTIONS)
 
 
 class HostLink:
@@ -594,10 +595,10 @@ class HostLink:
             if not data:
                 continue
             messages = self._parser.feed(data)
-            c = self._parser.counters()
+            frames = self._parser.frames  # its counters read straight (counters() builds two dicts a read)
             with self._cond:
-                self.stats.crc_errors, self.stats.cobs_errors = c["crc_errors"], c["cobs_errors"]
-                self.stats.dropped_bytes, self.stats.malformed = c["dropped_bytes"], c["malformed"]
+                self.stats.crc_errors, self.stats.cobs_errors = frames.crc_errors, frames.cobs_errors
+                self.stats.dropped_bytes, self.stats.malformed = frames.dropped_bytes, self._parser.malformed
             for msg in messages:
                 self._dispatch(msg)
 
@@ -615,7 +616,7 @@ class HostLink:
             if kind == "reply":
                 if msg.seq == self._inflight_seq and self._reply is None:
                     self._reply = msg
-                    if msg.name == "ACK" and msg.cmd_id in (codec.BY_NAME[m].msg_id for m in MOTIONS):
+                    if msg.name == "ACK" and msg.cmd_id in MOTION_IDS:
                         self._motion_started[msg.seq] = self._reset_generation
                         self._known_at_rest = False
                         self._newest_motion = msg.seq if msg.cmd_id == codec.BY_NAME["MOVE_TO"].msg_id else 0
