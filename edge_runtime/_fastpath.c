@@ -15,7 +15,8 @@
  *       then the normalized cross-correlation (cv2.TM_CCOEFF_NORMED) of the template along the right eye's
  *       rows over the disparities dmax .. dmin, its best peak (parabolic sub-sample, returned in full-res
  *       px) and the best other local peak. Reference: locate._coarse_scores. coarse_many(searches) runs a
- *       frame's searches in one call.
+ *       frame's searches in one call; coarse_plan(boxes, ...) makes their arguments (which boxes are
+ *       searched, at which level, over which disparities: Locator._coarse_region and _coarse_call).
  *   to_source(boxes, pad_x, pad_y, gain_x, gain_y, w, h, clip)
  *       boxes from model-input px back to the source image's, in place, in float32 as numpy does it.
  *       Reference: letterbox.Letterbox.boxes_to_source.
@@ -584,6 +585,103 @@ done:
     return result;
 }
 
+/* ---- the coarse pass's plan of each box ------------------------------------------------------------------ */
+
+/* The codes of coarse_plan's first column: the box is searched (0), or why it is not. Python's
+ * locate.PLAN_REASONS lists them in this order. */
+enum { PLAN_OK, PLAN_TOO_SMALL, PLAN_OUTSIDE, PLAN_CUT_OFF, PLAN_OUT_OF_RANGE };
+
+static inline double clamp(double v, double lo, double hi) { return v < lo ? lo : (v > hi ? hi : v); }
+
+/* Locator._coarse_region and _coarse_call's arithmetic for one box (x0, y0, x1, y1) of a w x h eye: out[8] =
+ * code, then the search's tx0, ty0, tx1, ty1 (level px), s, dmin, dmax. In double, as Python's floats; rint
+ * rounds half to even, as Python's round(). */
+static void plan_box(const double *b, Py_ssize_t w, Py_ssize_t h, double border, double frac, double area_px,
+                     double d_min, double d_max, long long *out)
+{
+    double x0 = b[0], y0 = b[1], x1 = b[2], y1 = b[3];
+    memset(out, 0, 8 * sizeof *out);
+    if (!(isfinite(x0 + y0 + x1 + y1) && x1 > x0 && y1 > y0)) { /* _check_box */
+        out[0] = PLAN_TOO_SMALL;
+        return;
+    }
+    double cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+    if (cx < 0 || cx >= (double)w || cy < 0 || cy >= (double)h) {
+        out[0] = PLAN_OUTSIDE;
+        return;
+    }
+    if (x0 <= border - 0.5 || y0 <= border - 0.5 || x1 >= (double)w - 0.5 - border ||
+        y1 >= (double)h - 0.5 - border) { /* _cut_off */
+        out[0] = PLAN_CUT_OFF;
+        return;
+    }
+    double bw = x1 - x0, bh = y1 - y0; /* _inner, then _clip_box */
+    double ix0 = clamp(floor(cx - frac * bw / 2), 0, (double)w), iy0 = clamp(floor(cy - frac * bh / 2), 0, (double)h);
+    double ix1 = clamp(ceil(cx + frac * bw / 2), 0, (double)w), iy1 = clamp(ceil(cy + frac * bh / 2), 0, (double)h);
+    if (ix1 - ix0 < 6 || iy1 - iy0 < 6) {
+        out[0] = PLAN_TOO_SMALL;
+        return;
+    }
+    /* _level: the downscale at which the template has about area_px pixels */
+    double area = (ix1 - ix0) * (iy1 - iy0), ratio = area / area_px;
+    int level = (int)clamp(floor(0.5 * log2(ratio > 1.0 ? ratio : 1.0) + 0.5), 0, 3);
+    long long s = 1LL << level;
+    double tx0 = rint(ix0 / (double)s), ty0 = rint(iy0 / (double)s), tx1 = rint(ix1 / (double)s),
+           ty1 = rint(iy1 / (double)s);
+    tx1 = tx1 < (double)(w / s) ? tx1 : (double)(w / s);
+    ty1 = ty1 < (double)(h / s) ? ty1 : (double)(h / s);
+    if (tx1 - tx0 < 4 || ty1 - ty0 < 4) {
+        s = 1;
+        tx0 = ix0, ty0 = iy0, tx1 = ix1, ty1 = iy1;
+    }
+    double dmin = floor(d_min / (double)s), dmax = ceil(d_max / (double)s);
+    dmax = dmax < tx0 ? dmax : tx0; /* the right image has no pixels further left */
+    if (dmax - dmin < 2) {
+        out[0] = PLAN_OUT_OF_RANGE;
+        return;
+    }
+    out[1] = (long long)tx0, out[2] = (long long)ty0, out[3] = (long long)tx1, out[4] = (long long)ty1;
+    out[5] = s, out[6] = (long long)dmin, out[7] = (long long)dmax;
+}
+
+static PyObject *fp_coarse_plan(PyObject *self, PyObject *args)
+{
+    PyObject *b_obj, *o_obj;
+    Py_ssize_t w, h;
+    double border, frac, area_px, d_min, d_max;
+    if (!PyArg_ParseTuple(args, "OnndddddO:coarse_plan", &b_obj, &w, &h, &border, &frac, &area_px, &d_min, &d_max,
+                          &o_obj))
+        return NULL;
+    Py_buffer bv, ov;
+    if (PyObject_GetBuffer(b_obj, &bv, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_SetString(PyExc_TypeError, "boxes must be a C-contiguous float64 array");
+        return NULL;
+    }
+    if (PyObject_GetBuffer(o_obj, &ov, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyBuffer_Release(&bv);
+        PyErr_SetString(PyExc_TypeError, "out must be a writable C-contiguous int64 array");
+        return NULL;
+    }
+    PyObject *result = NULL;
+    if (bv.ndim != 2 || bv.shape[1] != 4 || bv.itemsize != 8 || (bv.format && strcmp(bv.format, "d")))
+        PyErr_SetString(PyExc_ValueError, "boxes must be an (M, 4) float64 array");
+    else if (ov.ndim != 2 || ov.shape[0] != bv.shape[0] || ov.shape[1] != 8 || ov.itemsize != 8 ||
+             (ov.format && strcmp(ov.format, "q") && strcmp(ov.format, "l")))
+        PyErr_Format(PyExc_ValueError, "out must be an (%zd, 8) int64 array", bv.shape[0]);
+    else if (w < 1 || h < 1 || !(area_px > 0) || !(frac > 0) || !isfinite(d_min) || !isfinite(d_max))
+        PyErr_Format(PyExc_ValueError, "coarse_plan: bad image size %zdx%zd or settings (coarse_area_px %g, "
+                     "inner_frac %g, d %g..%g)", w, h, area_px, frac, d_min, d_max);
+    else {
+        for (Py_ssize_t i = 0; i < bv.shape[0]; i++)
+            plan_box((const double *)bv.buf + 4 * i, w, h, border, frac, area_px, d_min, d_max,
+                     (long long *)ov.buf + 8 * i);
+        result = Py_NewRef(Py_None);
+    }
+    PyBuffer_Release(&bv);
+    PyBuffer_Release(&ov);
+    return result;
+}
+
 /* ---- boxes back to source pixels, and how boxes lie to each other ---------------------------------------- */
 
 static PyObject *fp_to_source(PyObject *self, PyObject *args)
@@ -702,6 +800,10 @@ static PyMethodDef methods[] = {
     {"coarse_many", fp_coarse_many, METH_VARARGS,
      "coarse_many(searches) -> [(d_px, ncc, runner_up), ...]: coarse() of each (left, right, x0, y0, x1, y1, s, "
      "dmin, dmax) tuple, in one call."},
+    {"coarse_plan", fp_coarse_plan, METH_VARARGS,
+     "coarse_plan(boxes, w, h, border_px, inner_frac, coarse_area_px, d_min_px, d_max_px, out): for each box "
+     "(M, 4) float64 xyxy of a w x h eye, out (M, 8) int64 = code (0 searched, 1 too-small, 2 outside-image, "
+     "3 cut-off, 4 out-of-range), then its search's x0, y0, x1, y1, s, dmin, dmax (Locator._coarse_call)."},
     {"to_source", fp_to_source, METH_VARARGS,
      "to_source(boxes, pad_x, pad_y, gain_x, gain_y, w, h, clip): boxes (M, >= 4) float32 xyxy in place, from "
      "model-input px to source px ((v - pad) / gain, clipped to [0, w] x [0, h])."},

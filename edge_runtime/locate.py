@@ -68,6 +68,8 @@ from edge_runtime.rectify import LazyEye
 
 METHODS = ("box", "sgbm")
 _NO_PLANE = (np.nan, np.nan, np.nan)
+# The reasons of fastpath's coarse_plan codes 0..4 (its PLAN_* enum), in that order.
+PLAN_REASONS = ("ok", "too-small", "outside-image", "cut-off", "out-of-range")
 # Reasons a detection has no location (ok False); "ok" otherwise.
 # "cut-off": the box reaches the image border, so the face may continue outside it and its centre is unknown.
 # "occluded": a nearer surface bounds the face on a side, so again its extent and centre are unknown.
@@ -358,28 +360,36 @@ class Locator:
         return self._coarse_match(pair, inner, face)
 
     def _coarse_boxes(self, pair: "_Pair", boxes: list) -> list[_Match]:
-        """_coarse_box of each box; with the compiled kernels, the frame's searches run in one call
-        (coarse_many), after every box's arguments are made and what they read is rectified.
+        """_coarse_box of each box. With the compiled kernels, in three steps: every box's plan (whether it
+        is searched, at which level, over which disparities) in one call (coarse_plan, the arithmetic of
+        _coarse_region and _coarse_call), what the searches read rectified, then the frame's searches in one
+        call (coarse_many). Per box that leaves a few Python lines, where the box-by-box pass spent about
+        25 us of cold Python on each (tests/edge_runtime/test_fastpath.py holds the two to the same matches).
 
         (On two threads, the odd searches on a second one made per call, the 5 searches of a sim frame took
         95-160 us against 155-162 on one, and the loop's locate stage 0.63 against 0.55 ms: no gain.)"""
         if self._kernels is None:
             return [self._coarse_box(pair, box) for box in boxes]
+        faces = np.array(boxes, np.float64).reshape(-1, 4)
+        h, w = pair.shape
+        plan = np.empty((len(faces), 8), np.int64)
+        self._kernels.coarse_plan(faces, w, h, float(self.border_px), float(self.inner_frac),
+                                  float(self.coarse_area_px), float(self.d_min_px), float(self.d_max_px), plan)
         matches: list[_Match | None] = []
         waiting: list[tuple[int, np.ndarray, float]] = []
         searches = []
-        for i, box in enumerate(boxes):
-            face, why, inner = self._coarse_region(pair, box)
-            call = self._coarse_call(pair, inner) if why == "ok" else None
-            if why != "ok":
-                matches.append(_Match(_NO_PLANE, 0.0, why, face))
-            elif call is None or call[1] is None:  # no disparity range; or grey eyes: the reference's search
-                matches.append(self._match_from(None if call is None else self._scored(*_coarse_scores(pair, *call[0])),
-                                                face))
+        for i, (code, *search) in enumerate(plan.tolist()):
+            face = faces[i]
+            if code:
+                matches.append(_Match(_NO_PLANE, 0.0, PLAN_REASONS[code], face))
+                continue
+            args, factor = self._search_args(pair, *search)
+            if factor is None:  # grey eyes: the reference's search
+                matches.append(self._match_from(self._scored(*_coarse_scores(pair, *args)), face))
             else:
                 matches.append(None)
-                searches.append(call[0])
-                waiting.append((i, face, call[1]))
+                searches.append(args)
+                waiting.append((i, face, factor))
         if searches:
             for (i, face, factor), (d, c1, c2) in zip(waiting, self._kernels.coarse_many(searches)):
                 matches[i] = self._match_from(self._scored(d * factor, c1, c2), face)
@@ -802,6 +812,13 @@ class Locator:
         dmax = min(math.ceil(self.d_max_px / s), tx0)  # the right image has no pixels further left
         if dmax - dmin < 2:
             return None
+        return self._search_args(pair, tx0, ty0, tx1, ty1, s, dmin, dmax)
+
+    def _search_args(self, pair: "_Pair", tx0: int, ty0: int, tx1: int, ty1: int, s: int, dmin: int,
+                     dmax: int) -> tuple[tuple, float | None]:
+        """The search of level box (tx0, ty0, tx1, ty1) at scale s over dmax..dmin as it runs, having
+        rectified what it reads: (the kernel's arguments, the factor its disparity is scaled by), or, where
+        the kernels are not used, (_coarse_scores's arguments after the pair, None)."""
         if self._kernels is not None and pair.half is not None and s >= 2:
             hs = s // 2  # the half-size pair: the same level grid, half the averaging
             pair.half[1].ensure(ty0 * hs, ty1 * hs, (tx0 - dmax) * hs, (tx1 - dmin) * hs)

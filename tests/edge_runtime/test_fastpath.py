@@ -250,3 +250,44 @@ def test_coarse_many_names_the_search_that_is_wrong():
         K.coarse_many([[img, img, 20, 2, 30, 10, 1, 1, 10]])
     with pytest.raises(ValueError, match="left must be an \\(H, W, 3\\) uint8"):
         K.coarse_many([good, (img[..., 0], img, 20, 2, 30, 10, 1, 1, 10)])
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_coarse_plan_is_the_python_arithmetic_box_by_box():
+    """coarse_plan against Locator._coarse_region + _coarse_call, box by box: random boxes of every size
+    (levels 0-3), half-pixel corners (where round() goes to even), boxes on the border band, outside, NaN,
+    inverted, too small, and near enough to the left edge that the disparity range closes."""
+    from edge_runtime.locate import PLAN_REASONS
+
+    img = np.zeros((720, 1280, 3), np.uint8)
+    pair = _Pair(img, img)
+    rng = np.random.default_rng(5)
+    x0, y0 = rng.uniform(-60, 1300, 3000), rng.uniform(-60, 740, 3000)
+    boxes = np.column_stack([x0, y0, x0 + rng.uniform(-5, 700, 3000), y0 + rng.uniform(-5, 500, 3000)])
+    boxes[::7] = np.round(boxes[::7] * 2) / 2  # half-pixel corners
+    boxes[1::11, 0] = 8 - 0.5 + rng.choice([-1e-9, 0, 1e-9], len(boxes[1::11]))  # the border band's edge
+    boxes[2::13] = [np.nan, 10, 50, 60]
+    boxes[3::17] = [np.inf, 10, 50, 60]
+    boxes[4::19, 2] = boxes[4::19, 0] - 1  # inverted
+    for locator in (Locator(CAL), Locator(CAL, z_range_m=(0.3, 12.0), inner_frac=0.5, border_px=0.0),
+                    Locator(CAL, coarse_area_px=500)):
+        plan = np.empty((len(boxes), 8), np.int64)
+        K.coarse_plan(boxes, 1280, 720, float(locator.border_px), float(locator.inner_frac),
+                      float(locator.coarse_area_px), float(locator.d_min_px), float(locator.d_max_px), plan)
+        seen = set()
+        for box, row in zip(boxes.tolist(), plan.tolist()):
+            _face, why, inner = locator._coarse_region(pair, box)
+            call = locator._coarse_call(pair, inner) if why == "ok" else None
+            want = why if why != "ok" else ("out-of-range" if call is None else "ok")
+            assert PLAN_REASONS[row[0]] == want, (box, row)
+            if want == "ok":
+                assert tuple(row[1:]) == call[0][2:], (box, row, call[0][2:])
+            seen.add((want, row[5]))
+        assert {r for r, _ in seen} == set(PLAN_REASONS)
+        assert {s for r, s in seen if r == "ok"} >= {1, 2, 4}
+    with pytest.raises(ValueError, match="boxes must be an \\(M, 4\\) float64"):
+        K.coarse_plan(boxes.astype(np.float32), 1280, 720, 8.0, 0.7, 3000.0, 10.0, 100.0, plan)
+    with pytest.raises(ValueError, match="out must be an \\(3000, 8\\) int64"):
+        K.coarse_plan(boxes, 1280, 720, 8.0, 0.7, 3000.0, 10.0, 100.0, plan[:5])
+    with pytest.raises(ValueError, match="bad image size 0x720"):
+        K.coarse_plan(boxes, 0, 720, 8.0, 0.7, 3000.0, 10.0, 100.0, plan)

@@ -492,6 +492,9 @@ def test_every_pixel_the_coarse_kernel_reads_is_remapped_first():
         def coarse_many(self, searches):  # the coarse pass's batch: checked when it runs
             return [self.coarse(*search) for search in searches]
 
+        def __getattr__(self, name):  # coarse_plan reads no pixels
+            return getattr(kernels, name)
+
     locator._kernels = Checking()
     dets = _dets([b for b in boxes if b is not None])
     locator.locate(lazy.left, lazy.right, dets, refine=False)
