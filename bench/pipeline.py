@@ -153,8 +153,8 @@ class Run:
     moves: int = 0
     refused: int = 0  # commands the MCU refused (counted, never hidden)
     overlap: bool = False
-    # With paired_bare: after each frame (outside its spans), one bare `session.run` of the loop's own session
-    # on the frame's input blob: the floor, sampled at the same moments as the frames it is the floor of.
+    # With paired_bare: after each frame (outside its spans), a bare `session.run` of the loop's own session on
+    # the frame's input blob, right after another one: the floor, sampled at the same moments as the frames.
     bare_ms: list[float] = field(default_factory=list)
     bare_cpu_ms: list[float] = field(default_factory=list)
 
@@ -268,21 +268,29 @@ def _wait_motion(stages: Stages, seq: int | None) -> float:
 
 
 def _bare(stages: Stages, run: Run) -> float:
-    """One bare inference of the loop's session on the input blob of the frame just run; its wall seconds."""
+    """Two bare inferences of the loop's session on the input blob of the frame just run, the second timed;
+    the wall seconds of both.
+
+    The first only brings the machine back from the frame's motion wait: timed, a run right after that idle
+    wait was 0.15-0.26 ms slower at p50 than the loop's own inference, a floor that flattered the ratio by
+    about 1 %. The second runs right after an inference, as a tight loop of `session.run` does.
+    """
     detector = stages.perception.detector
+    t_first = time.monotonic()
+    detector.infer(detector.input_blob)
     c0, t0 = time.process_time(), time.monotonic()
     detector.infer(detector.input_blob)
     t1 = time.monotonic()
     run.bare_ms.append((t1 - t0) * 1e3)
     run.bare_cpu_ms.append((time.process_time() - c0) * 1e3)
-    return t1 - t0
+    return t1 - t_first
 
 
 def run_frames(stages: Stages, capture: Capture, n_frames: int, overlap: bool = False,
                paired_bare: bool = False) -> Run:
     """Process n_frames frames one after another (or with capture+rectify in a second thread).
 
-    paired_bare: after each frame, one bare inference (Run.bare_ms; outside every span and the FPS), so
+    paired_bare: after each frame, bare inference (Run.bare_ms, see _bare; outside every span and the FPS), so
     the floor is sampled at the same moments as the frames: on a VM whose speed drifts by a third within
     minutes, blocks of bare inference between blocks of frames gave overhead ratios 1.09-1.17 for one build.
     (Not with overlap, whose second thread would run beside it.)

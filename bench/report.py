@@ -299,7 +299,7 @@ def _calibrated_section(r: dict[str, Any]) -> str:
                    f"{_f(s['p99'], 2)} |")
     out.append(f"| **end-to-end** | **{_f(a['e2e_ms']['p50'], 2)}** | **{_f(e2e, 2)}** | {_f(c['e2e_ms']['p95'], 2)} | "
                f"{_f(c['e2e_ms']['p99'], 2)} |")
-    out += ["", f"End-to-end p50 {e2e:.1f} ms against bare inference p50 {bare:.1f} ms (one after each of this "
+    out += ["", f"End-to-end p50 {e2e:.1f} ms against bare inference p50 {bare:.1f} ms (after each of this "
             f"loop's frames): ratio {c['overhead_ratio']:.3f}, {e2e - bare:.2f} ms beyond inference. Remapping both "
             f"eyes whole, as `Rectifier.rectify` does, took {_f(whole, 2)} ms p50 a frame right after an inference. "
             "The loop does less (`Rectifier.rectify_lazy`): the rectify stage makes only the left eye at the "
@@ -348,8 +348,9 @@ def _peer_section(r: dict[str, Any]) -> str:
         out.append(f"| {name} | {_f(p['p50'], 2)} | {_f(p['p99'], 2)} | {_f(p['ratio'], 3)} | {p['ratio_means']} | "
                    f"{', '.join(map(str, counts))} ({same}) |")
     out += ["", "bare_ort is `session.run` alone of the loop's own session, on the input blob of the frame just run, "
-            "once after every frame of the loop (outside its spans): the floor, sampled at the same moments as "
-            "the frames (blocks of it between blocks of frames drifted with the VM's speed). opencv_dnn is "
+            "after every frame of the loop (outside its spans), timed on the second of two runs in a row: the "
+            "floor, sampled at the same moments as the frames (blocks of it between blocks of frames drifted "
+            "with the VM's speed). opencv_dnn is "
             "`cv2.dnn.readNetFromONNX` + `blobFromImage` + `forward` + `NMSBoxes`. naive is the tutorial pipeline: "
             "default `InferenceSession`, new arrays and float64 maths every frame, NMS as a Python loop.", ""]
     return "\n".join(out)
