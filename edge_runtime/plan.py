@@ -232,7 +232,6 @@ def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, w
     # The travel plane sits a standoff in front of the nearest face seen, so sideways moves clear the stack.
     travel_y_m = max(min(faces[i][1] for i in range(m) if good[i]) - planner.standoff_m, workspace.y_m[0])
     pickable = []
-    (x_lo, x_hi), (y_lo, y_hi), (z_lo, z_hi) = workspace.x_m, workspace.y_m, workspace.z_m
     for i in range(m):
         if not sure[i]:
             continue
@@ -243,11 +242,9 @@ def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, w
         if any(math.dist(face, s) <= planner.skip_radius_m for s in skipped_world_m):
             choice.skipped_before += 1
             continue
-        # The standoff, the contact and the travel point (x, min(travel plane, standoff), z) all inside the
-        # envelope (workspace.contains of each): they share x and z, and differ in y alone.
-        standoff_y = y - planner.standoff_m
-        if not (x_lo <= x <= x_hi and z_lo <= z <= z_hi and y_lo <= standoff_y <= y_hi
-                and y_lo <= y + planner.press_m <= y_hi and y_lo <= min(travel_y_m, standoff_y) <= y_hi):
+        standoff, contact = (x, y - planner.standoff_m, z), (x, y + planner.press_m, z)
+        travel = (x, min(travel_y_m, standoff[1]), z)
+        if not all(workspace.contains(p) for p in (standoff, contact, travel)):
             choice.outside_envelope += 1
             continue
         pickable.append(i)
