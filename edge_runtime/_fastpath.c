@@ -1,7 +1,7 @@
 /* edge_runtime._fastpath: the loop's per-frame work around inference, compiled.
  *
- * Five kernels (the coarse search also in batches), each the compiled twin of a numpy/OpenCV reference that stays in the Python modules (and is
- * what the tests compare against, tests/edge_runtime/test_fastpath.py):
+ * Five kernels (the coarse search also in batches), each the compiled twin of a numpy/OpenCV reference that
+ * stays in the Python modules (and is what the tests compare against, tests/edge_runtime/test_fastpath.py):
  *
  *   planes(src, blob, top, left)
  *       an (h, w, 3) uint8 BGR image (the letterbox's resized frame) into the image part of a (1, 3, H, W)
