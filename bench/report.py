@@ -184,7 +184,10 @@ def render_markdown(r: dict[str, Any], out_dir: Path, markdown: Path, figures: l
     for hw, q in (h.get("int8_vs_fp32") or {}).items():
         change = (f", mAP50-95 {q['map50_95_fp32']:.3f} -> {q['map50_95_int8']:.3f} ({q['map50_95_change']:+.3f})"
                   if "map50_95_change" in q else "")
-        lines.append(f"| INT8 vs FP32, trained weights at {hw} | {q['speedup']:.2f}x faster inference "
+        # speedup is FP32 time over INT8 time: below 1, INT8 is the slower one, and the page says so
+        pace = (f"{q['speedup']:.2f}x faster inference" if q["speedup"] >= 1 else
+                f"inference {1 / q['speedup']:.2f}x slower")
+        lines.append(f"| INT8 vs FP32, trained weights at {hw} | {pace} "
                      f"({q['fp32_p50']:.1f} -> {q['int8_p50']:.1f} ms){change} |")
     if "calibrated" in h:
         c = h["calibrated"]

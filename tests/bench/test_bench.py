@@ -240,3 +240,22 @@ def test_bad_bench_options_are_one_line_before_anything_is_measured(argv, messag
                          text=True, timeout=120)
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     assert message in out.stderr and "bench: peers" not in out.stderr, out.stderr
+
+
+def test_the_page_says_slower_when_int8_is_the_slower_one(tmp_path):
+    """The INT8 rows of the headline: FP32 time over INT8 time is the speed-up; below 1 the page says slower."""
+    from edge_runtime.cli import main
+
+    saved = json.loads((ROOT / "docs" / "benchmarks" / "bench.json").read_text())
+    saved["headline"]["int8_vs_fp32"] = {
+        "384x640": {"fp32_p50": 17.4, "int8_p50": 19.9, "speedup": 0.874},
+        "416x416": {"fp32_p50": 15.9, "int8_p50": 13.8, "speedup": 1.152},
+    }
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps(saved))
+    page = tmp_path / "page.md"
+    assert main(["bench", "--render", str(path), "--markdown", str(page)]) == 0
+    text = page.read_text()
+    assert "| INT8 vs FP32, trained weights at 384x640 | inference 1.14x slower (17.4 -> 19.9 ms) |" in text
+    assert "| INT8 vs FP32, trained weights at 416x416 | 1.15x faster inference (15.9 -> 13.8 ms) |" in text
+    assert "0.87x faster" not in text
