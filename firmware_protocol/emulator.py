@@ -183,11 +183,12 @@ class Emulator:
                 if data:
                     self.rx_bytes += len(data)
                     for frame in self.parser.feed(self.rx_noise.apply(data)):
-                        out += self.mcu.handle_frame(frame)
+                        out += self.mcu.handle_frame(frame, defer=True)  # a motion starts after its reply
                     if out:  # the replies go out before the mechanics' tick, as a real MCU answers first
                         self._schedule(out)
                         self._flush()
                         out = []
+                    self.mcu.start_deferred()
                 out += self.mcu.tick()
                 self._schedule(out)
                 self._flush()

@@ -184,6 +184,7 @@ class Mcu:
         self._reboot_at: float | None = None
         self._next_heartbeat = now
         self._out: list[tuple[str, bytes]] = []
+        self._deferred: Callable[[], None] | None = None  # an accepted motion's start (handle_frame(defer=True))
         self._record("boot", "BOOT", note=codec.RESET_CAUSES[cause])
         self._event("BOOT", reset_cause=cause, fw_major=self.config.fw_version[0],
                     fw_minor=self.config.fw_version[1], proto_major=self.config.proto_version[0],
@@ -195,8 +196,15 @@ class Mcu:
         return self._take_output()
 
     # ---- the protocol ---------------------------------------------------------------------------
-    def handle_frame(self, frame: codec.Frame) -> list[tuple[str, bytes]]:
-        """Process one CRC-valid host frame; return [(kind, wire bytes)] to send (kind: reply/event/heartbeat)."""
+    def handle_frame(self, frame: codec.Frame, defer: bool = False) -> list[tuple[str, bytes]]:
+        """Process one CRC-valid host frame; return [(kind, wire bytes)] to send (kind: reply/event/heartbeat).
+
+        defer: an accepted HOME or MOVE_TO is answered first and started after, by `start_deferred()`, which the
+        caller runs as soon as the reply is on its way (the emulator: right after writing it), as firmware
+        queues a motion and acknowledges it before planning it. Nothing may reach the Mcu in between: every
+        other call runs the deferred start first. Its events come out of the next call (tick).
+        """
+        self.start_deferred()
         self._advance()
         self.last_host_rx = self.clock.wall()
         if self.host_lost:
@@ -223,10 +231,19 @@ class Mcu:
                 if spec.name not in IDEMPOTENT:
                     self._dedupe_key, self._dedupe_reply = key, wire
                 self._out = before + [("reply", wire)] + self._out  # the reply precedes events it caused
+                if not defer:
+                    self.start_deferred()
         return self._take_output()
+
+    def start_deferred(self) -> None:
+        """Start the motion an accepted HOME or MOVE_TO deferred (handle_frame(defer=True)); nothing if none."""
+        start, self._deferred = self._deferred, None
+        if start is not None:
+            start()
 
     def tick(self) -> list[tuple[str, bytes]]:
         """Advance mechanics and timers to now; return what the firmware sends meanwhile."""
+        self.start_deferred()
         self._advance()
         return self._take_output()
 
@@ -272,15 +289,21 @@ class Mcu:
         refusal = self._motion_refusal(msg)
         if refusal is not None:
             return self._nack(msg, *refusal)
-        if name == "HOME":
-            self._start_homing(msg.seq)
+        t_mech, t_wall = self.clock.mech(), self.clock.wall()  # the motion starts when it was accepted
+        self._deferred = lambda: self._start_accepted(msg, t_mech, t_wall)
+        return codec.build("ACK", msg.seq, cmd_id=msg.spec.msg_id)
+
+    def _start_accepted(self, msg: codec.Message, t_mech: float, t_wall: float) -> None:
+        """An accepted HOME or MOVE_TO: logged and started as of its acceptance (t_mech, t_wall)."""
+        self._record("exec", msg.name, msg.seq, dict(msg.values), t_wall=t_wall)
+        if msg.name == "HOME":
+            self._start_homing(msg.seq, t_mech)
         else:
             target = (msg.x_um, msg.y_um, msg.z_um)
             start = self._reported_um()
-            self._start_motion("move", msg.seq, line_move(self.clock.mech(), self.plant_um(start),
-                                                         self.plant_um(target), msg.speed_um_s, self.config.axes))
+            self._start_motion("move", msg.seq, line_move(t_mech, self.plant_um(start), self.plant_um(target),
+                                                         msg.speed_um_s, self.config.axes))
             self.state = STATE["MOVING"]
-        return self._ack(msg)
 
     def _motion_refusal(self, msg: codec.Message) -> tuple[str, int] | None:
         if self.state == STATE["ESTOP"]:
@@ -363,23 +386,23 @@ class Mcu:
             self.motion_seq = seq
             self.motion_result = RESULT["RUNNING"]
 
-    def _start_homing(self, seq: int) -> None:
+    def _start_homing(self, seq: int, t_mech: float | None = None) -> None:
         self.homed = False
         self.state = STATE["HOMING"]
         self._homing_axes = [2, 1, 0]  # Z up first, so the tool clears the stack, then Y back, then X
         self.motion_seq = seq
         self.motion_result = RESULT["RUNNING"]
-        self._next_homing_leg()
+        self._next_homing_leg(t_mech)
 
-    def _next_homing_leg(self) -> None:
-        """Drive the next axis to its home switch, or finish homing."""
+    def _next_homing_leg(self, t_mech: float | None = None) -> None:
+        """Drive the next axis to its home switch (from t_mech, default now), or finish homing."""
         home = self.config.home_um
         while self._homing_axes:
             axis = self._homing_axes.pop(0)
             target = list(self.plant.mech_um)
             target[axis] = home[axis]
             if abs(target[axis] - self.plant.mech_um[axis]) > 0.5:
-                leg = line_move(self.clock.mech(), tuple(self.plant.mech_um), tuple(target),
+                leg = line_move(self.clock.mech() if t_mech is None else t_mech, tuple(self.plant.mech_um), tuple(target),
                                 self.config.homing_speed_um_s, self.config.axes)
                 self.motion, self.motion_kind = leg, "home"
                 return
@@ -568,8 +591,9 @@ class Mcu:
         self._record("event", name, self._event_seq, dict(values))
         self._out.append(("event", codec.encode(msg)))
 
-    def _record(self, kind: str, name: str, seq: int = 0, values: dict | None = None, note: str = "") -> None:
-        self.log.append(LogEntry(self.clock.wall(), kind, name, seq, values or {}, note))
+    def _record(self, kind: str, name: str, seq: int = 0, values: dict | None = None, note: str = "",
+                t_wall: float | None = None) -> None:
+        self.log.append(LogEntry(self.clock.wall() if t_wall is None else t_wall, kind, name, seq, values or {}, note))
 
     def _take_output(self) -> list[tuple[str, bytes]]:
         out, self._out = self._out, []

@@ -319,3 +319,37 @@ def test_limit_switch_stops_every_axis_and_holds_reset_off_while_pressed():
     assert codec.NACK_CODES[r.code] == "CANNOT_CLEAR" and r.detail == codec.FAULT["LIMIT_Y"]
     b.mcu.plant.limit_pressed.clear()
     assert b.command("RESET", mode=0).name == "ACK" and b.mcu.faults == 0
+
+
+def test_deferred_motion_is_answered_first_and_starts_as_of_its_acceptance():
+    """handle_frame(defer=True), as the emulator calls it: the ACK comes back before the move is planned; the
+    move starts at the moment it was accepted, whenever start_deferred runs, and any other call starts it first."""
+    b = Bench()
+    b.hello_and_home()
+    b.seq += 1
+    frame = codec.parse_body(codec.cobs_decode(codec.pack("MOVE_TO", b.seq, x_um=1_000_000, y_um=0, z_um=2_200_000,
+                                                          speed_um_s=500_000)[:-1]))
+    t_accept = b.clock.mech()
+    msgs = b._collect(b.mcu.handle_frame(frame, defer=True))
+    assert [m.name for m in msgs] == ["ACK"]
+    assert b.mcu.motion is None and not [e for e in b.mcu.log if e.kind == "exec" and e.name == "MOVE_TO"]
+    b.clock.advance(0.2)
+    status = b.command("GET_STATUS")  # another frame: the move is started before it is answered
+    assert codec.STATES[status.state] == "MOVING"
+    assert b.mcu.motion.t0_s == t_accept
+    exec_entry = [e for e in b.mcu.log if e.kind == "exec" and e.name == "MOVE_TO"][-1]
+    assert exec_entry.t_wall_s == pytest.approx(t_accept)
+    b.run(3.0)
+    done = [e for e in b.mcu.log if e.kind == "event" and e.name == "MOTION_DONE"][-1]
+    assert done.t_wall_s - t_accept == pytest.approx(move_duration_s(1_000_000, 500_000, 2_000_000), abs=0.0015)
+
+
+def test_deferred_home_and_a_reboot_before_the_start():
+    b = Bench()
+    assert b.command("HELLO", proto_major=1, proto_minor=0, host_nonce=77).name == "HELLO_REPLY"
+    b.seq += 1
+    frame = codec.parse_body(codec.cobs_decode(codec.pack("HOME", b.seq)[:-1]))
+    assert [m.name for m in b._collect(b.mcu.handle_frame(frame, defer=True))] == ["ACK"]
+    b.mcu.reboot()  # a reset before the start: the motion it was going to start is gone with the session
+    b.mcu.start_deferred()
+    assert b.mcu.motion is None and codec.STATES[b.mcu.state] == "IDLE" and not b.mcu.homed
