@@ -186,15 +186,14 @@ class Run:
         return self.frames / self.wall_s if self.wall_s > 0 else 0.0
 
 
-def _capture(capture: Capture, stages: Stages) -> tuple[StereoFrame, RectifiedPair, float, dict]:
+def _capture(capture: Capture, stages: Stages, cpu_spans: bool = False) -> tuple[StereoFrame, RectifiedPair, float, dict]:
     c0, t0 = time.process_time(), time.monotonic()
     frame = capture.next_frame(timeout_s=stages.config.source.read_timeout_s)
-    c1, t1 = time.process_time(), time.monotonic()
+    c1, t1 = time.process_time() if cpu_spans else 0.0, time.monotonic()
     pair = stages.perception.rectify(frame)  # as the loop does: with a real calibration, only what is read
-    c2, t2 = time.process_time(), time.monotonic()
-    return frame, pair, t0, {"capture": (t1 - t0) * 1e3, "rectify": (t2 - t1) * 1e3,
-                                              "cpu": {"t0": c0, "capture": (c1 - c0) * 1e3,
-                                                      "rectify": (c2 - c1) * 1e3}}
+    c2, t2 = time.process_time() if cpu_spans else 0.0, time.monotonic()
+    return frame, pair, t0, {"capture": (t1 - t0) * 1e3, "rectify": (t2 - t1) * 1e3, "cpu_spans": cpu_spans,
+                             "cpu": {"t0": c0, "t_rect": c2, "capture": (c1 - c0) * 1e3, "rectify": (c2 - c1) * 1e3}}
 
 
 def _rest(stages: Stages, pair: RectifiedPair, ms: dict, run: Run) -> float | None:
@@ -207,13 +206,12 @@ def _rest(stages: Stages, pair: RectifiedPair, ms: dict, run: Run) -> float | No
     """
     p = stages.perception
     picker = stages.picker
-    cpu = ms["cpu"]
-    c_detect = time.process_time()
+    cpu, spans = ms["cpu"], ms["cpu_spans"]
     seen = p.on_rectified(pair, {})
-    c_plan, t1 = time.process_time(), time.monotonic()
+    c_plan, t1 = time.process_time() if spans else 0.0, time.monotonic()
     tool = picker.tool_world_m()
     choice = plan_frame(seen, tool, stages.config)
-    c2, t2 = time.process_time(), time.monotonic()
+    c2, t2 = time.process_time() if spans else 0.0, time.monotonic()
     seq = None
     try:
         if choice.target is not None:
@@ -225,7 +223,8 @@ def _rest(stages: Stages, pair: RectifiedPair, ms: dict, run: Run) -> float | No
             stages.link.get_status()
     except CommandFailed:
         run.refused += 1
-    c3, t3 = time.process_time(), time.monotonic()
+    t3 = time.monotonic()
+    c3 = time.process_time()  # read after the span ends, as c0 before it begins: nothing inside it is spent on CPU time
     ms["t_end"] = t3
     ms["t_write"] = stages.link.last_write_s  # this frame's command (MOVE_TO or GET_STATUS), however it ended
     refine_ms = cpu_refine = 0.0
@@ -238,7 +237,7 @@ def _rest(stages: Stages, pair: RectifiedPair, ms: dict, run: Run) -> float | No
     sm = seen.stage_ms  # letterbox, infer, nms, locate (the coarse pass), from the loop's own timing
     ms.update(letterbox=sm["letterbox"], infer=sm["infer"], nms=sm["nms"], locate=sm["locate"],
               plan=(t2 - t1) * 1e3, link=(t3 - t2) * 1e3, refine=refine_ms)
-    cpu.update({"detect+coarse": (c_plan - c_detect) * 1e3, "refine": cpu_refine * 1e3,
+    cpu.update({"detect+coarse": (c_plan - cpu["t_rect"]) * 1e3, "refine": cpu_refine * 1e3,
                 "plan": (c2 - c_plan) * 1e3, "link": (c3 - c2) * 1e3, "e2e": (c3 - cpu["t0"]) * 1e3})
     run.detections += len(seen.dets)
     run.located += int(np.asarray(seen.ok).sum())
@@ -253,7 +252,7 @@ def _record(run: Run, ms: dict, t_start: float) -> None:
     if ms["refine"] > 0:
         run.refine_ms.append(ms["refine"])
     if not run.overlap:  # with a second thread, process CPU time mixes two frames
-        for name in CPU_SPANS:
+        for name in CPU_SPANS if ms["cpu_spans"] else ("e2e", "refine"):
             if name != "refine" or ms["refine"] > 0:
                 run.cpu_ms[name].append(ms["cpu"][name])
 
@@ -287,13 +286,17 @@ def _bare(stages: Stages, run: Run) -> float:
 
 
 def run_frames(stages: Stages, capture: Capture, n_frames: int, overlap: bool = False,
-               paired_bare: bool = False) -> Run:
+               paired_bare: bool = False, cpu_spans: bool = False) -> Run:
     """Process n_frames frames one after another (or with capture+rectify in a second thread).
 
     paired_bare: after each frame, bare inference (Run.bare_ms, see _bare; outside every span and the FPS), so
     the floor is sampled at the same moments as the frames: on a VM whose speed drifts by a third within
     minutes, blocks of bare inference between blocks of frames gave overhead ratios 1.09-1.17 for one build.
     (Not with overlap, whose second thread would run beside it.)
+
+    cpu_spans: also the CPU time of each span inside end-to-end (Run.cpu_ms). Each reading is a system call
+    (CLOCK_PROCESS_CPUTIME_ID has no vDSO path), 3-12 us after an inference, and five of them sit inside the
+    span they would measure; without it only end-to-end's CPU is read, at its two ends, outside it.
     """
     if overlap and paired_bare:
         raise BenchError("paired bare inference needs the sequential loop (overlap=False)")
@@ -303,7 +306,7 @@ def run_frames(stages: Stages, capture: Capture, n_frames: int, overlap: bool = 
     untimed = 0.0
     t_begin = time.monotonic()
     for _ in range(n_frames):
-        _frame, pair, t_start, ms = _capture(capture, stages)
+        _frame, pair, t_start, ms = _capture(capture, stages, cpu_spans)
         seq = _rest(stages, pair, ms, run)
         _record(run, ms, t_start)
         untimed += _wait_motion(stages, seq)

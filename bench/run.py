@@ -146,6 +146,9 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
                                   paired_bare=paired_bare))
             if between is not None:
                 between()
+        if not overlap:  # the CPU time of each span, on frames of their own (its readings would sit in the spans)
+            spans = run_frames(stages, capture, max(20, n // 4), cpu_spans=True)
+            run.cpu_ms.update({k: v for k, v in spans.cpu_ms.items() if k not in ("e2e", "refine")})
     finally:
         capture.close()
         stages.close()
