@@ -146,9 +146,11 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
                                   paired_bare=paired_bare))
             if between is not None:
                 between()
+        span_cpu = {}
         if not overlap:  # the CPU time of each span, on frames of their own (its readings would sit in the spans)
             spans = run_frames(stages, capture, max(20, n // 4), cpu_spans=True)
-            run.cpu_ms.update({k: v for k, v in spans.cpu_ms.items() if k not in ("e2e", "refine")})
+            span_cpu = {k: v for k, v in spans.cpu_ms.items() if k != "refine"}
+            span_cpu["e2e of these frames"] = span_cpu.pop("e2e")
     finally:
         capture.close()
         stages.close()
@@ -157,7 +159,9 @@ def loop_run(model: Path, frames, opts: BenchOptions, overlap: bool = False, n: 
         "boxes": stages.perception.detector.meta.boxes, "narrow": stages.perception.locator.narrow,
         "e2e_ms": stats(run.e2e_ms), "to_write_ms": stats(run.to_write_ms),
         "stage_ms": {s: stats(run.stage_ms[s]) for s in STAGES},
-        "cpu_ms": {s: stats(v) for s, v in run.cpu_ms.items()} if not overlap else {},
+        # per-span CPU (and those frames' own end-to-end), then the timed frames' refine and end-to-end
+        "cpu_ms": {s: stats(v) for s, v in (*span_cpu.items(), ("refine", run.cpu_ms["refine"]),
+                                            ("e2e", run.cpu_ms["e2e"]))} if not overlap else {},
         "samples_ms": {"e2e": [round(v, 3) for v in run.e2e_ms],
                        **{s: [round(v, 3) for v in run.stage_ms[s]] for s in STAGES},
                        **({"bare": [round(v, 3) for v in run.bare_ms]} if run.bare_ms else {})},

@@ -78,7 +78,11 @@ def test_report_has_every_stage_the_variant_row_and_the_figures(tiny_run):
     loop = full["loop"]
     assert loop["frames"] == 6 and set(loop["stage_ms"]) == {
         "capture", "rectify", "letterbox", "infer", "nms", "locate", "plan", "link"}
-    assert set(loop["cpu_ms"]) == {"capture", "rectify", "detect+coarse", "refine", "plan", "link", "e2e"}
+    # the spans from frames of their own (their readings are system calls), with those frames' end-to-end
+    assert set(loop["cpu_ms"]) == {"capture", "rectify", "detect+coarse", "plan", "link", "e2e of these frames",
+                                   "refine", "e2e"}
+    spans = loop["cpu_ms"]
+    assert spans["e2e of these frames"]["p50"] >= spans["detect+coarse"]["p50"] - 1e-6
     assert 0 <= loop["refined_per_frame"] <= loop["detections_per_frame"]  # the planner refines, not every box
     stage_sum = [sum(loop["samples_ms"][s][i] for s in loop["stage_ms"]) for i in range(6)]
     assert all(s <= e + 0.5 for s, e in zip(stage_sum, loop["samples_ms"]["e2e"]))  # stages lie inside e2e
