@@ -1,7 +1,8 @@
 /* edge_runtime._fastpath: the loop's per-frame work around inference, compiled.
  *
- * Five kernels (the coarse search also in batches), each the compiled twin of a numpy/OpenCV reference that
- * stays in the Python modules (and is what the tests compare against, tests/edge_runtime/test_fastpath.py):
+ * Five kernels (the coarse search also in batches, and a frame's whole coarse pass), each the compiled twin
+ * of a numpy/OpenCV reference that stays in the Python modules (and is what the tests compare against,
+ * tests/edge_runtime/test_fastpath.py):
  *
  *   planes(src, blob, top, left)
  *       an (h, w, 3) uint8 BGR image (the letterbox's resized frame) into the image part of a (1, 3, H, W)
@@ -17,6 +18,9 @@
  *       px) and the best other local peak. Reference: locate._coarse_scores. coarse_many(searches) runs a
  *       frame's searches in one call; coarse_plan(boxes, ...) makes their arguments (which boxes are
  *       searched, at which level, over which disparities: Locator._coarse_region and _coarse_call).
+ *       coarse_frame(boxes, left, right, ...) is a frame's whole coarse pass on full-resolution eyes: plan,
+ *       searches, scores and flat face centres in camera and world metres (Locator._coarse_boxes, then
+ *       _located_flat), to the bit.
  *   to_source(boxes, pad_x, pad_y, gain_x, gain_y, w, h, clip)
  *       boxes from model-input px back to the source image's, in place, in float32 as numpy does it.
  *       Reference: letterbox.Letterbox.boxes_to_source.
@@ -94,6 +98,21 @@ static int get_floats(PyObject *obj, Py_buffer *view, int writable, int ndim, co
     }
     if (view->ndim != ndim || view->itemsize != 4 || (view->format && strcmp(view->format, "f") != 0)) {
         PyErr_Format(PyExc_ValueError, "%s must be a %d-d float32 array", name, ndim);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+static int get_floats_d(PyObject *obj, Py_buffer *view, int writable, const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s must be a C-contiguous%s float64 array", name, writable ? " writable" : "");
+        return -1;
+    }
+    if (view->itemsize != 8 || (view->format && strcmp(view->format, "d") != 0)) {
+        PyErr_Format(PyExc_ValueError, "%s must be a float64 array", name);
         PyBuffer_Release(view);
         return -1;
     }
@@ -682,6 +701,150 @@ static PyObject *fp_coarse_plan(PyObject *self, PyObject *args)
     return result;
 }
 
+/* ---- a frame's whole coarse pass ------------------------------------------------------------------------- */
+
+/* coarse_frame's reason codes: PLAN_* (the box not searched), then why a search's match is not located.
+ * Python's locate.FRAME_REASONS lists them in this order. */
+enum { MATCH_LOW_TEXTURE = PLAN_OUT_OF_RANGE + 1, MATCH_AMBIGUOUS, MATCH_LOW_CONFIDENCE };
+#define FRAME_COLS 13 /* cam x y z, world x y z, confidence, disparity, face x0 y0 x1 y1, reason code */
+
+/* Python's max(a, b) and min(a, b): the first unless the second is strictly greater (smaller). */
+static inline double py_max(double a, double b) { return b > a ? b : a; }
+static inline double py_min(double a, double b) { return b < a ? b : a; }
+
+/* One box's row from its search (Locator._scored, _match_from, then _located_flat's row), in Python's order
+ * of double operations. geom: Q (4x4), R_cam_rect (3x3), R_world_cam (3x3), t_world_cam (3), row-major. */
+static void frame_row(const double *box, long long code, const Search *q, const double *geom, double min_conf,
+                      double *out)
+{
+    double conf = 0.0, d = NAN;
+    if (code == PLAN_OK) {
+        double c1 = q->c1, c2 = q->c2;
+        double distinct = c1 > 0 ? py_min(py_max((c1 - py_max(c2, 0.0)) / 0.15, 0.0), 1.0) : 0.0;
+        if (c1 < 0.3)
+            code = MATCH_LOW_TEXTURE;
+        else if (distinct <= 0.0)
+            code = MATCH_AMBIGUOUS;
+        else {
+            conf = py_min(py_max(c1, 0.0), 1.0) * distinct;
+            code = distinct >= 0.5 ? PLAN_OK : MATCH_AMBIGUOUS;
+            d = q->d * 1.0;
+        }
+    }
+    if (code == PLAN_OK && conf < min_conf)
+        code = MATCH_LOW_CONFIDENCE;
+    for (int k = 0; k < FRAME_COLS - 1; k++)
+        out[k] = NAN;
+    out[6] = conf;
+    out[12] = (double)code;
+    if (code != PLAN_OK)
+        return;
+    double x0 = box[0], y0 = box[1], x1 = box[2], y1 = box[3];
+    double u = (x0 + x1) / 2, v = (y0 + y1) / 2;
+    const double *Q = geom, *R = geom + 16, *W = geom + 25, *t = geom + 34;
+    double w = Q[12] * u + Q[13] * v + Q[14] * d + Q[15], pt[3], cam[3];
+    for (int i = 0; i < 3; i++)
+        pt[i] = (Q[4 * i] * u + Q[4 * i + 1] * v + Q[4 * i + 2] * d + Q[4 * i + 3]) / w;
+    for (int i = 0; i < 3; i++)
+        cam[i] = R[3 * i] * pt[0] + R[3 * i + 1] * pt[1] + R[3 * i + 2] * pt[2];
+    for (int i = 0; i < 3; i++) {
+        out[i] = cam[i];
+        out[3 + i] = W[3 * i] * cam[0] + W[3 * i + 1] * cam[1] + W[3 * i + 2] * cam[2] + t[i];
+    }
+    out[7] = d;
+    out[8] = x0, out[9] = y0, out[10] = x1, out[11] = y1;
+}
+
+static PyObject *fp_coarse_frame(PyObject *self, PyObject *args)
+{
+    PyObject *b_obj, *l_obj, *r_obj, *g_obj, *o_obj;
+    double border, frac, area_px, d_min, d_max, min_conf;
+    if (!PyArg_ParseTuple(args, "OOOddddddOO:coarse_frame", &b_obj, &l_obj, &r_obj, &border, &frac, &area_px, &d_min,
+                          &d_max, &min_conf, &g_obj, &o_obj))
+        return NULL;
+    Py_buffer bv, gv, ov, lv, rv;
+    Image L, R;
+    int held = 0; /* how many of the buffers above are held, in that order */
+    PyObject *result = NULL;
+    Search *q = NULL;
+    long long *plan = NULL;
+    if (PyObject_GetBuffer(b_obj, &bv, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_SetString(PyExc_TypeError, "boxes must be a C-contiguous float64 array");
+        goto done;
+    }
+    held++;
+    if (get_floats_d(g_obj, &gv, 0, "geometry") < 0)
+        goto done;
+    held++;
+    if (get_floats_d(o_obj, &ov, 1, "out") < 0)
+        goto done;
+    held++;
+    if (get_image(l_obj, &lv, &L, "left") < 0)
+        goto done;
+    held++;
+    if (get_image(r_obj, &rv, &R, "right") < 0)
+        goto done;
+    held++;
+    Py_ssize_t m = bv.ndim == 2 ? bv.shape[0] : -1;
+    if (bv.ndim != 2 || bv.shape[1] != 4 || bv.itemsize != 8 || (bv.format && strcmp(bv.format, "d"))) {
+        PyErr_SetString(PyExc_ValueError, "boxes must be an (M, 4) float64 array");
+        goto done;
+    }
+    if (gv.ndim != 1 || gv.shape[0] != 37) {
+        PyErr_SetString(PyExc_ValueError,
+                        "geometry must be 37 float64 values (Q, R_cam_rect, R_world_cam, t_world_cam)");
+        goto done;
+    }
+    if (ov.ndim != 2 || ov.shape[0] != m || ov.shape[1] != FRAME_COLS) {
+        PyErr_Format(PyExc_ValueError, "out must be an (%zd, %d) float64 array", m, FRAME_COLS);
+        goto done;
+    }
+    if (L.h != R.h || L.w != R.w || !(area_px > 0) || !(frac > 0) || !isfinite(d_min) || !isfinite(d_max)) {
+        PyErr_Format(PyExc_ValueError, "coarse_frame: eyes %zdx%zd and %zdx%zd, or bad settings (coarse_area_px %g, "
+                     "inner_frac %g, d %g..%g)", L.w, L.h, R.w, R.h, area_px, frac, d_min, d_max);
+        goto done;
+    }
+    q = PyMem_Calloc(m ? m : 1, sizeof(Search));
+    plan = PyMem_Calloc(m ? 8 * m : 1, sizeof(long long));
+    if (!q || !plan) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *boxes = (const double *)bv.buf;
+    for (Py_ssize_t i = 0; i < m; i++) {
+        long long *pl = plan + 8 * i;
+        plan_box(boxes + 4 * i, L.w, L.h, border, frac, area_px, d_min, d_max, pl);
+        q[i].L = L, q[i].R = R;
+        q[i].x0 = pl[1], q[i].y0 = pl[2], q[i].x1 = pl[3], q[i].y1 = pl[4], q[i].s = (int)pl[5];
+        q[i].dmin = pl[6], q[i].dmax = pl[7];
+        if (pl[0] == PLAN_OK && !search_fits(q + i)) {
+            char what[40];
+            snprintf(what, sizeof what, "box %zd: ", i);
+            search_misfit(q + i, what);
+            goto done;
+        }
+    }
+    int no_memory = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < m; i++) {
+        if (plan[8 * i] == PLAN_OK) {
+            run_search(q + i);
+            no_memory |= q[i].no_memory;
+        }
+        frame_row(boxes + 4 * i, plan[8 * i], q + i, (const double *)gv.buf, min_conf,
+                  (double *)ov.buf + FRAME_COLS * i);
+    }
+    Py_END_ALLOW_THREADS
+    result = no_memory ? PyErr_NoMemory() : Py_NewRef(Py_None);
+done:
+    PyMem_Free(q);
+    PyMem_Free(plan);
+    Py_buffer *views[] = {&bv, &gv, &ov, &lv, &rv};
+    for (int i = 0; i < held; i++)
+        PyBuffer_Release(views[i]);
+    return result;
+}
+
 /* ---- boxes back to source pixels, and how boxes lie to each other ---------------------------------------- */
 
 static PyObject *fp_to_source(PyObject *self, PyObject *args)
@@ -788,6 +951,11 @@ static PyObject *fp_relations(PyObject *self, PyObject *args)
 /* ---- module -------------------------------------------------------------------------------------------- */
 
 static PyMethodDef methods[] = {
+    {"coarse_frame", fp_coarse_frame, METH_VARARGS,
+     "coarse_frame(boxes, left, right, border_px, inner_frac, coarse_area_px, d_min_px, d_max_px, coarse_min_conf, "
+     "geometry, out): a frame's coarse pass on full-resolution BGR eyes: each box planned (coarse_plan), searched "
+     "(coarse), scored and located flat, into out (M, 13): cam xyz, world xyz, confidence, disparity, face, reason "
+     "code (locate.FRAME_REASONS). Reference: Locator.locate(refine=False)."},
     {"planes", fp_planes, METH_VARARGS,
      "planes(src, blob, top, left): src (h, w, 3) uint8 BGR into blob[0, :, top:top+h, left:left+w] as float32 "
      "RGB / 255."},

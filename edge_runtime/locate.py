@@ -70,6 +70,8 @@ METHODS = ("box", "sgbm")
 _NO_PLANE = (np.nan, np.nan, np.nan)
 # The reasons of fastpath's coarse_plan codes 0..4 (its PLAN_* enum), in that order.
 PLAN_REASONS = ("ok", "too-small", "outside-image", "cut-off", "out-of-range")
+# The reasons of fastpath's coarse_frame codes: PLAN_REASONS, then why a searched box is not located.
+FRAME_REASONS = PLAN_REASONS + ("low-texture", "ambiguous", "low-confidence")
 # Reasons a detection has no location (ok False); "ok" otherwise.
 # "cut-off": the box reaches the image border, so the face may continue outside it and its centre is unknown.
 # "occluded": a nearer surface bounds the face on a side, so again its extent and centre are unknown.
@@ -166,6 +168,11 @@ class Locator:
         self._R_cam_rect_rows = [tuple(map(float, row)) for row in np.asarray(self._R_cam_rect, np.float64)]
         self._R_world_cam_rows = [tuple(map(float, row)) for row in np.asarray(self._T_world_cam, np.float64)[:3, :3]]
         self._t_world_cam = tuple(map(float, np.asarray(self._T_world_cam, np.float64)[:3, 3]))
+        # And as fastpath.coarse_frame takes them: Q, R_cam_rect, R_world_cam, t_world_cam, row-major
+        T = np.asarray(self._T_world_cam, np.float64)
+        self._frame_geometry = np.concatenate([np.asarray(Q, np.float64).ravel(),
+                                               np.asarray(self._R_cam_rect, np.float64).ravel(),
+                                               T[:3, :3].ravel(), T[:3, 3]])
         # Q maps (u, v, d, 1) to homogeneous XYZW: Z = Q[2,3] / (Q[3,2] d + Q[3,3]); invert for the d range.
         self.d_min_px = max(1.0, self.disparity_at(z_range_m[1]))
         self.d_max_px = self.disparity_at(z_range_m[0])
@@ -190,6 +197,9 @@ class Locator:
         t0 = time.monotonic()
         dets = np.asarray(dets, np.float64)
         dets = dets.reshape(-1, dets.shape[-1] if dets.ndim == 2 else 6)
+        if (self.method == "box" and not refine and half is None and self._kernels is not None
+                and type(left_rect) is np.ndarray and type(right_rect) is np.ndarray and left_rect.ndim == 3):
+            return self._coarse_frame(left_rect, right_rect, dets, t0)
         m = len(dets)
         # The half-size pair serves the coarse pass alone: with refine, the coarse starts are the full-resolution
         # ones, as refine_one's are, so that the two give the same faces.
@@ -231,6 +241,20 @@ class Locator:
             d[near] = [self._coarse_box(pair, boxes[j]).plane[0] for j in near]  # only those that may bound it
         bounded = self._bounds(det[:4], coarse.plane[0], boxes, d)
         return self._located([self._refine_box(pair, det[:4], coarse, bounded)], t0)
+
+    def _coarse_frame(self, left_rect: np.ndarray, right_rect: np.ndarray, dets: np.ndarray, t0: float) -> Located:
+        """locate(refine=False) on full-resolution BGR arrays (the ideal rig's pass-through eyes) in one compiled
+        call: every box's plan, search, score and flat face centre (fastpath.coarse_frame). What _coarse_boxes
+        and _located_flat do, to the same values (tests/edge_runtime/test_fastpath.py), without their per-box
+        Python: 0.1-0.15 ms a frame of cold code after inference."""
+        m = len(dets)
+        out = np.empty((m, 13))
+        self._kernels.coarse_frame(np.ascontiguousarray(dets[:, :4]), left_rect, right_rect, float(self.border_px),
+                                   float(self.inner_frac), float(self.coarse_area_px), float(self.d_min_px),
+                                   float(self.d_max_px), float(self.coarse_min_confidence), self._frame_geometry, out)
+        reasons = tuple(FRAME_REASONS[int(code)] for code in out[:, 12].tolist())
+        return Located(out[:, 0:3], out[:, 3:6], out[:, 6], out[:, 12] == 0, out[:, 7], reasons,
+                       (time.monotonic() - t0) * 1e3, self.method, out[:, 8:12], np.zeros(m, bool))
 
     def _located(self, matches: list[_Match], t0: float) -> Located:
         if all(not mt.refined and (mt.reason != "ok" or mt.plane[1] == 0.0 and mt.plane[2] == 0.0) for mt in matches):

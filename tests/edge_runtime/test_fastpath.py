@@ -291,3 +291,47 @@ def test_coarse_plan_is_the_python_arithmetic_box_by_box():
         K.coarse_plan(boxes, 1280, 720, 8.0, 0.7, 3000.0, 10.0, 100.0, plan[:5])
     with pytest.raises(ValueError, match="bad image size 0x720"):
         K.coarse_plan(boxes, 0, 720, 8.0, 0.7, 3000.0, 10.0, 100.0, plan)
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_coarse_frame_is_the_coarse_pass_box_by_box_to_the_bit(scenes):
+    """locate(refine=False) on full-resolution arrays takes coarse_frame (one call a frame); the per-box path
+    (_coarse_boxes: coarse_plan, coarse_many, _match_from; then _located) gives the same Located, every field
+    equal to the bit, NaN where NaN. The sim scenes' true boxes, jittered and random boxes, so that every
+    reason comes up, and a locator whose confidence bar sits among the matches' confidences."""
+    from edge_runtime.locate import FRAME_REASONS
+
+    rng = np.random.default_rng(11)
+    reasons = set()
+    for locator in (Locator(CAL), Locator(CAL, coarse_min_confidence=0.6, border_px=0.0, inner_frac=0.5)):
+        for left, right, boxes in scenes:
+            jitter = boxes + rng.normal(0, 6, boxes.shape)
+            x0, y0 = rng.uniform(-40, 1300, 40), rng.uniform(-40, 740, 40)
+            rand = np.column_stack([x0, y0, x0 + rng.uniform(-5, 400, 40), y0 + rng.uniform(-5, 300, 40)])
+            xyxy = np.concatenate([boxes, jitter, rand, [[np.nan, 10, 50, 60], [5, 5, 6, 6], [0, 100, 60, 200]]])
+            dets = np.column_stack([xyxy, rng.uniform(0.3, 1, len(xyxy)), np.zeros(len(xyxy))])
+            got = locator.locate(left, right, dets, refine=False)
+            pair = _Pair(left, right)
+            want = locator._located(locator._coarse_boxes(pair, dets[:, :4].tolist()), 0.0)
+            assert got.reason == want.reason
+            for name in ("xyz_cam_m", "xyz_world_m", "confidence", "ok", "disparity_px", "face_xyxy_px", "refined"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+            reasons |= set(got.reason)
+    assert reasons == set(FRAME_REASONS), reasons
+
+
+@pytest.mark.skipif(K is None, reason=fastpath.description)
+def test_coarse_frame_refuses_bad_arguments_by_name():
+    img, geom = np.zeros((64, 64, 3), np.uint8), np.zeros(37)
+    boxes, out = np.zeros((2, 4)), np.zeros((2, 13))
+    args = (8.0, 0.7, 3000.0, 10.0, 100.0, 0.3)
+    with pytest.raises(ValueError, match="boxes must be an \\(M, 4\\) float64"):
+        K.coarse_frame(np.zeros((2, 5)), img, img, *args, geom, out)
+    with pytest.raises(ValueError, match="geometry must be 37"):
+        K.coarse_frame(boxes, img, img, *args, np.zeros(36), out)
+    with pytest.raises(ValueError, match="out must be an \\(2, 13\\) float64"):
+        K.coarse_frame(boxes, img, img, *args, geom, np.zeros((3, 13)))
+    with pytest.raises(ValueError, match="eyes 64x64 and 32x64"):
+        K.coarse_frame(boxes, img, np.zeros((64, 32, 3), np.uint8), *args, geom, out)
+    with pytest.raises(TypeError, match="out must be a C-contiguous writable float64"):
+        K.coarse_frame(boxes, img, img, *args, geom, np.zeros((2, 13))[:, ::-1])
