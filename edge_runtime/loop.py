@@ -33,7 +33,7 @@ from edge_runtime.config import Config
 from edge_runtime.errors import ColdpickError
 from edge_runtime.plan import (
     Choice, EnvelopeError, McuNotReady, NoTarget, PickOutcome, Picker, StopRequested, Target, box_relations,
-    choose_target,
+    as_list, choose_target,
 )
 from firmware_protocol.errors import (CommandFailed, LinkError, LinkTimeout, McuResetDetected, MotionFailed,
                                       ProtocolError)
@@ -147,10 +147,14 @@ def plan_frame(seen: Seen, tool_world_m: np.ndarray, config: Config, skipped_wor
     """
     planner = config.planner
     covered, blocked = box_relations(seen.dets, planner.max_covered_frac)
-    own = covered <= planner.max_covered_frac
-    choice = choose_target(seen.xyz_world_m, seen.confidence, seen.ok & own, tool_world_m, planner, config.workspace,
-                           list(skipped_world_m), refine=refine, blocked=blocked, refined=seen.refined)
-    choice.covered = int((seen.ok & ~own).sum())
+    # In Python lists (choose_target takes them as they are): the mask arithmetic's small numpy calls, paid
+    # cold right after inference, were 0.05 ms of the plan stage.
+    frac, oks = planner.max_covered_frac, as_list(seen.ok, len(covered), bool)
+    own = [c <= frac for c in covered.tolist()]
+    choice = choose_target(seen.xyz_world_m, seen.confidence, [o and w for o, w in zip(oks, own)],
+                           tool_world_m, planner, config.workspace, list(skipped_world_m), refine=refine,
+                           blocked=blocked.tolist(), refined=seen.refined)
+    choice.covered = sum(o and not w for o, w in zip(oks, own))
     return choice
 
 

@@ -180,11 +180,12 @@ def choose_target(
     goes before unrefined ones there). A carton the refine rejects drops out, so the next one is tried; at
     most every carton is refined once. The target is always refined.
     """
-    m = len(np.asarray(ok).reshape(-1))
-    exact = np.full(m, refine is None) if refined is None else np.array(refined, dtype=bool).reshape(m)
-    if refine is None:
+    m = len(ok) if type(ok) is list else len(np.asarray(ok).reshape(-1))
+    if refine is None:  # (lists pass through to _choose as they are: plan_frame hands it Python lists)
+        exact = [True] * m if refined is None else as_list(refined, m, bool)
         return _choose(xyz_world_m, confidence, ok, tool_world_m, planner, workspace, skipped_world_m, (), blocked,
                        exact)
+    exact = np.zeros(m, bool) if refined is None else np.array(refined, dtype=bool).reshape(m)
     xyz = np.array(xyz_world_m, dtype=np.float64).reshape(-1, 3)
     conf = np.array(confidence, dtype=np.float64).reshape(-1)
     good = np.array(ok, dtype=bool).reshape(-1)
@@ -205,6 +206,15 @@ def choose_target(
     return choice
 
 
+def as_list(values: Any, m: int, dtype: Any) -> list:
+    """(m,) values as a Python list: a list as it is, anything else through numpy (checked to hold m)."""
+    if type(values) is list and len(values) == m:
+        return values
+    if type(values) is np.ndarray and values.shape == (m,) and values.dtype == dtype:
+        return values.tolist()
+    return np.asarray(values, dtype=dtype).reshape(m).tolist()
+
+
 def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, workspace: WorkspaceConfig,
             skipped_world_m, prefer: list[int] = (), blocked: np.ndarray | None = None,
             refined: np.ndarray | None = None) -> Choice:
@@ -217,10 +227,10 @@ def _choose(xyz_world_m, confidence, ok, tool_world_m, planner: PlannerConfig, w
     xyz = np.asarray(xyz_world_m, dtype=np.float64).reshape(-1, 3)
     m = len(xyz)
     faces = xyz.tolist()
-    conf = np.asarray(confidence, dtype=np.float64).reshape(m).tolist()
-    oks = np.asarray(ok, dtype=bool).reshape(m).tolist()
-    exact = None if refined is None else np.asarray(refined, dtype=bool).reshape(m).tolist()
-    held = None if blocked is None else np.asarray(blocked, dtype=bool).reshape(m).tolist()
+    conf = as_list(confidence, m, np.float64)
+    oks = as_list(ok, m, bool)
+    exact = None if refined is None else as_list(refined, m, bool)
+    held = None if blocked is None else as_list(blocked, m, bool)
     choice = Choice(target=None, candidates=m)
     good = [oks[i] and math.isfinite(faces[i][0]) and math.isfinite(faces[i][1]) and math.isfinite(faces[i][2])
             for i in range(m)]
@@ -314,7 +324,7 @@ class Picker:
         on a real UART), which would sit between every frame's detections and its first command.
         """
         self.last_status = self.link.known_status() or self.link.get_status()
-        return np.asarray(self.last_status.position_um, dtype=np.float64) / 1e6
+        return np.array([v / 1e6 for v in self.last_status.position_um])  # (one numpy call after inference, not two)
 
     def home(self) -> None:
         """Home all axes and wait for it."""

@@ -159,6 +159,28 @@ def test_plan_frame_blocks_under_unlocated_boxes_and_leaves_out_straddlers():
     assert choice.covered == 1 and choice.target.index in (0, 1)
 
 
+def test_choose_target_takes_lists_and_arrays_alike():
+    """plan_frame hands choose_target Python lists (ok, blocked) where tests and callers pass arrays: on random
+    frames, with and without refined and blocked, both give the same choice and counters."""
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        m = int(rng.integers(1, 9))
+        xyz = np.column_stack([rng.uniform(0.2, 2.6, m), rng.uniform(1.0, 2.2, m), rng.uniform(0.3, 1.6, m)])
+        xyz[rng.random(m) < 0.1] = np.nan
+        conf, ok = rng.uniform(0.2, 1.0, m), rng.random(m) < 0.8
+        blocked, refined = rng.random(m) < 0.3, rng.random(m) < 0.5
+        for kw in ({}, {"blocked": blocked}, {"refined": refined}, {"blocked": blocked, "refined": refined}):
+            a = choose_target(xyz, conf, ok, TOOL, PLANNER, WORKSPACE, [], **kw)
+            b = choose_target(xyz, conf.tolist(), ok.tolist(), TOOL, PLANNER, WORKSPACE, [],
+                              **{k: v.tolist() for k, v in kw.items()})
+            assert (a.target is None) == (b.target is None)
+            if a.target is not None:
+                assert a.target.index == b.target.index and a.target.travel_y_m == b.target.travel_y_m
+                np.testing.assert_array_equal(a.target.contact_world_m, b.target.contact_world_m)
+            for name in ("candidates", "low_confidence", "blocked", "outside_envelope", "skipped_before"):
+                assert getattr(a, name) == getattr(b, name), name
+
+
 def test_sequence_points_follow_the_shared_convention():
     choice = choose([[1.0, 1.5, 1.0], [1.5, 1.1, 0.4]])
     t = choice.target
