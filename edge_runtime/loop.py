@@ -113,10 +113,11 @@ class Perception:
         located = self.locator.locate(left_rect, right_rect, dets, refine=self.refine_all, half=pair.half)
         stage_ms["locate"] = (time.monotonic() - t) * 1e3
         dets = np.asarray(dets).reshape(-1, 6)
-        seen = Seen(dets, np.array(located.xyz_world_m, np.float64).reshape(-1, 3),
-                    np.array(located.confidence, np.float64).reshape(-1), np.array(located.ok, dtype=bool).reshape(-1),
-                    stage_ms, left_rect, bool(getattr(timing, "truncated", False)),
-                    np.array(located.refined, dtype=bool).reshape(-1), tuple(located.reason))
+        # The Located is this frame's own (its arrays made by this call), so Seen takes them as they are, only
+        # converted where one is not already what Seen holds: each copy was a numpy call paid cold.
+        seen = Seen(dets, _own(located.xyz_world_m, np.float64, 2), _own(located.confidence, np.float64, 1),
+                    _own(located.ok, bool, 1), stage_ms, left_rect, bool(getattr(timing, "truncated", False)),
+                    _own(located.refined, bool, 1), tuple(located.reason))
         if not self.refine_all:
             # The planner gates coarse faces on their coarse confidence: a refine costs ~10 ms, and on 20 sim
             # scenes (shipped model's boxes) the coarse confidence kept 154 of the 158 boxes that refine to
@@ -134,6 +135,13 @@ class Perception:
         seen.reason = seen.reason[:i] + (one.reason[0],) + seen.reason[i + 1:]
         seen.refine_ms += (time.monotonic() - t) * 1e3  # the loop reports it as "refine", not in "locate"
         return seen.xyz_world_m[i].copy(), float(seen.confidence[i]), bool(seen.ok[i])
+
+
+def _own(values: Any, dtype: Any, ndim: int) -> np.ndarray:
+    """values as a writable array of dtype with ndim dimensions ((M, 3) or (M,)): itself if it is one already."""
+    if type(values) is np.ndarray and values.dtype == dtype and values.ndim == ndim and values.flags.writeable:
+        return values
+    return np.array(values, dtype).reshape((-1, 3) if ndim == 2 else -1)
 
 
 def plan_frame(seen: Seen, tool_world_m: np.ndarray, config: Config, skipped_world_m: list[np.ndarray] = (),
