@@ -240,10 +240,13 @@ def _overhead_section(r: dict[str, Any]) -> str:
     loop, h = r["loop"], r["headline"]
     e2e = loop["e2e_ms"]["p50"]
     others = sorted(((loop["stage_ms"][s]["p50"], s) for s in STAGES if s != "infer"), reverse=True)
-    met = h["overhead_ratio"] <= 1.10
-    beyond = e2e - h["bare_infer_ms"]["p50"]
-    text = [f"End-to-end p50 {e2e:.1f} ms against bare inference p50 {h['bare_infer_ms']['p50']:.1f} ms: ratio "
-           f"{h['overhead_ratio']:.3f}, so the 10% budget is {'met' if met else 'NOT met'} on this run. "
+    bare = h["bare_infer_ms"]["p50"]
+    over_pct = (e2e / bare - 1) * 100  # from the p50s themselves, not the ratio rounded to 3 places
+    met = over_pct <= 10.0
+    beyond = e2e - bare
+    text = [f"End-to-end p50 {e2e:.2f} ms against bare inference p50 {bare:.2f} ms: ratio "
+           f"{h['overhead_ratio']:.3f} ({over_pct:.2f} % over), so the 10% budget is {'met' if met else 'NOT met'} "
+           f"on this run. "
            f"The loop spends {beyond:.2f} ms beyond inference. The budget is a tenth of inference, so those "
            f"{beyond:.2f} ms fit it only where inference takes {10 * beyond:.0f} ms or more. On a faster or idler "
            f"host both shrink, inference the most, so the ratio rises (the 2-vCPU VM these pages are made on runs "

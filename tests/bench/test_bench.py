@@ -263,3 +263,18 @@ def test_the_page_says_slower_when_int8_is_the_slower_one(tmp_path):
     assert "| INT8 vs FP32, trained weights at 384x640 | inference 1.14x slower (17.4 -> 19.9 ms) |" in text
     assert "| INT8 vs FP32, trained weights at 416x416 | 1.15x faster inference (15.9 -> 13.8 ms) |" in text
     assert "0.87x faster" not in text
+
+
+def test_the_budget_is_judged_on_the_p50s_not_on_the_rounded_ratio(tmp_path):
+    """19.29 / 17.53 is 1.1004: it prints as 1.100, and it is over the 10 % budget, which the page says."""
+    from edge_runtime.cli import main
+
+    saved = json.loads((ROOT / "docs" / "benchmarks" / "bench.json").read_text())
+    for e2e, bare, verdict in ((19.29, 17.53, "NOT met"), (19.28, 17.53, "met")):
+        saved["loop"]["e2e_ms"]["p50"], saved["headline"]["bare_infer_ms"]["p50"] = e2e, bare
+        saved["headline"]["overhead_ratio"] = round(e2e / bare, 3)
+        path, page = tmp_path / "bench.json", tmp_path / "page.md"
+        path.write_text(json.dumps(saved))
+        assert main(["bench", "--render", str(path), "--markdown", str(page)]) == 0
+        text = page.read_text()
+        assert f"ratio 1.100 ({(e2e / bare - 1) * 100:.2f} % over), so the 10% budget is {verdict} on this run" in text
