@@ -186,7 +186,8 @@ class Run:
         return self.frames / self.wall_s if self.wall_s > 0 else 0.0
 
 
-def _capture(capture: Capture, stages: Stages, cpu_spans: bool = False) -> tuple[StereoFrame, RectifiedPair, float, dict]:
+def _capture(capture: Capture, stages: Stages,
+             cpu_spans: bool = False) -> tuple[StereoFrame, RectifiedPair, float, dict]:
     c0, t0 = time.process_time(), time.monotonic()
     frame = capture.next_frame(timeout_s=stages.config.source.read_timeout_s)
     c1, t1 = time.process_time() if cpu_spans else 0.0, time.monotonic()
@@ -224,7 +225,7 @@ def _rest(stages: Stages, pair: RectifiedPair, ms: dict, run: Run) -> float | No
     except CommandFailed:
         run.refused += 1
     t3 = time.monotonic()
-    c3 = time.process_time()  # read after the span ends, as c0 before it begins: nothing inside it is spent on CPU time
+    c3 = time.process_time()  # read after the span ends, as c0 before it begins: none of it inside the span
     ms["t_end"] = t3
     ms["t_write"] = stages.link.last_write_s  # this frame's command (MOVE_TO or GET_STATUS), however it ended
     refine_ms = cpu_refine = 0.0

@@ -223,8 +223,8 @@ def _stage_section(r: dict[str, Any], rel: Path, figures: list[Path]) -> str:
         bare = r["peers"]["bare_ort"].get("cpu_ms", {})
         out += ["", "CPU time of the process (all its threads) per frame: what each span costs in work, whatever "
                 "else runs on the machine. detect+coarse = letterbox + infer + nms + the coarse locate of every box; "
-                "refine = the full locate of the carton the planner picks, while the pick's first move travels. The spans "
-                "inside end-to-end (down to \"e2e of these frames\") are from frames of their own, after the timed "
+                "refine = the full locate of the carton the planner picks, while the pick's first move travels. "
+                "The spans inside end-to-end (down to \"e2e of these frames\") are from frames of their own, after the timed "
                 "ones: each CPU reading is a system call, and the timed frames read it only at their two ends "
                 "(refine and e2e).", "",
                 "| span | CPU ms p50 | p95 |", "|---|---|---|"]

@@ -291,7 +291,7 @@ class Mcu:
             return self._nack(msg, *refusal)
         t_mech, t_wall = self.clock.mech(), self.clock.wall()  # the motion starts when it was accepted
         self._deferred = lambda: self._start_accepted(msg, t_mech, t_wall)
-        return codec.build("ACK", msg.seq, cmd_id=msg.spec.msg_id)
+        return self._ack_msg(msg)  # logged as executed when it starts
 
     def _start_accepted(self, msg: codec.Message, t_mech: float, t_wall: float) -> None:
         """An accepted HOME or MOVE_TO: logged and started as of its acceptance (t_mech, t_wall)."""
@@ -572,6 +572,9 @@ class Mcu:
 
     def _ack(self, msg: codec.Message) -> codec.Message:
         self._record("exec", msg.name, msg.seq, dict(msg.values))
+        return self._ack_msg(msg)
+
+    def _ack_msg(self, msg: codec.Message) -> codec.Message:
         return codec.build("ACK", msg.seq, cmd_id=msg.spec.msg_id)
 
     def _nack(self, msg: codec.Message, code: str, detail: int = 0) -> codec.Message:
